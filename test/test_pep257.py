@@ -18,6 +18,7 @@ ADD_IGNORE = 'D105,D107'
 def test_pep257() -> None:
     """Every module, class and public function has a pep257-conforming docstring."""
     result = subprocess.run(
-        [sys.executable, '-m', 'pydocstyle', '--convention=pep257', f'--add-ignore={ADD_IGNORE}', 'cbf_safety', 'setup.py'],
+        [sys.executable, '-m', 'pydocstyle', '--convention=pep257',
+         f'--add-ignore={ADD_IGNORE}', 'cbf_safety', 'setup.py'],
         cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, 'pep257 findings:\n' + result.stdout + result.stderr
