@@ -1,0 +1,390 @@
+"""Rigid-body model of the arm on Pinocchio: control points, Jacobians, dynamics.
+
+The barriers of the paper need, for every control point p on the arm, its world position,
+its translational Jacobian J(q) (eq. 10, ``p_dot = J q_dot``) and the drift term
+``J_dot q_dot`` of the second-order kinematics (eq. 16, ``p_ddot = J q_ddot + J_dot q_dot``);
+the dynamic barrier of Sec. VI needs the joint-space inertia D(q) and gravity G(q) of the
+Euler-Lagrange model (eq. 13). :class:`RobotModel` computes all of them with Pinocchio.
+
+Angles in rad, lengths in m, velocities in rad/s, torques in N m, inertias in kg m^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from cbf_safety.core.errors import BadInputError, ConfigError, ModelLoadError
+
+BUNDLED_ROBOTS = ('fanuc_cr15ia_like', 'puma560')
+
+# PUMA 560 motor rotor inertias Jm [kg m^2] and gear ratios G (signed), from P. Corke's
+# Robotics Toolbox models/mdl_puma560.m (Corke & Armstrong-Helouvry, ICRA 1994).
+_PUMA560_JM = np.array([200e-6, 200e-6, 200e-6, 33e-6, 33e-6, 33e-6])
+_PUMA560_GEAR = np.array([-62.6111, 107.815, -53.7063, 76.0364, 71.923, 76.686])
+
+PUMA560_ARMATURE: np.ndarray = _PUMA560_JM * _PUMA560_GEAR ** 2
+"""Motor inertia reflected to the PUMA 560 joints, Jm G^2 [kg m^2] (URDF cannot hold it).
+
+Approximately 0.784, 2.325, 0.577, 0.191, 0.171, 0.194; applied as Pinocchio armature,
+i.e. added to the diagonal of D(q) in eq. (13).
+"""
+PUMA560_ARMATURE.setflags(write=False)
+
+
+def _pose(*q: float) -> np.ndarray:
+    pose = np.array(q, dtype=float)
+    pose.setflags(write=False)
+    return pose
+
+
+PUMA560_POSES: dict[str, np.ndarray] = {
+    'qz': _pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    'qr': _pose(0.0, np.pi / 2, -np.pi / 2, 0.0, 0.0, 0.0),
+    'qs': _pose(0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0),
+    'qn': _pose(0.0, np.pi / 4, np.pi, 0.0, np.pi / 4, 0.0),
+}
+"""Named PUMA 560 poses of Corke's Robotics Toolbox [rad]: zero, ready, stretch, nominal.
+
+``qn`` is quoted as published: its q3 = pi lies outside the MATLAB limit set of the bundled
+URDF (-225..45 deg); the equivalent angle -pi lies inside.
+"""
+
+
+@dataclass(frozen=True, eq=False)
+class ControlPoint:
+    """A sphere fixed on a link whose distance to obstacles the barriers keep positive.
+
+    Attributes:
+        name: Unique label of the point (used in logs and diagnostics).
+        frame: Name of the URDF frame (link or fixed frame) the point is attached to.
+        offset: Position of the sphere centre in ``frame`` [m], shape (3,).
+        radius: Radius of the sphere around the centre [m], >= 0 (the R_w of eq. 9).
+    """
+
+    name: str
+    frame: str
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f'control point name must be a non-empty string, got {self.name!r}')
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ConfigError(f'control point {self.name!r}: frame must be a non-empty string, '
+                              f'got {self.frame!r}')
+        try:
+            offset = np.array(self.offset, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f'control point {self.name!r}: offset {self.offset!r} is not '
+                              f'numeric') from exc
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ConfigError(f'control point {self.name!r}: offset must be 3 finite numbers '
+                              f'[m], got {self.offset!r}')
+        offset.setflags(write=False)
+        object.__setattr__(self, 'offset', offset)
+        try:
+            radius = float(self.radius)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f'control point {self.name!r}: radius {self.radius!r} is not '
+                              f'a number') from exc
+        if not np.isfinite(radius) or radius < 0.0:
+            raise ConfigError(f'control point {self.name!r}: radius must be finite and >= 0 '
+                              f'[m], got {self.radius!r}')
+        object.__setattr__(self, 'radius', radius)
+
+
+@dataclass
+class KinematicsSnapshot:
+    """Kinematic quantities of one control cycle, as computed by :meth:`RobotModel.snapshot`.
+
+    The arrays are owned by the :class:`RobotModel` and overwritten by its next
+    ``snapshot()`` call: copy what must outlive the cycle. All vectors are expressed in the
+    world frame (Pinocchio ``LOCAL_WORLD_ALIGNED``); k is the number of control points.
+
+    Attributes:
+        q: Joint positions [rad], shape (n,).
+        v: Joint velocities [rad/s], shape (n,).
+        positions: World positions of the control points [m], shape (k, 3).
+        jacobians: Translational Jacobians J(q) of the control points, shape (k, 3, n),
+            ``p_dot = J q_dot`` (eq. 10).
+        jdot_qdot: ``J_dot q_dot`` of the control points [m/s^2], shape (k, 3): the classical
+            acceleration of each point at q_ddot = 0 (eq. 16).
+        task_position: Position of the task frame [m], shape (3,), or None without task frame.
+        task_rotation: Orientation of the task frame, shape (3, 3), or None.
+        task_jacobian: Task-frame Jacobian [linear; angular], shape (6, n), or None.
+        task_jdot_qdot: Task-frame classical acceleration at q_ddot = 0, [linear; angular]
+            [m/s^2; rad/s^2], shape (6,), or None.
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    positions: np.ndarray
+    jacobians: np.ndarray
+    jdot_qdot: np.ndarray
+    task_position: np.ndarray | None = None
+    task_rotation: np.ndarray | None = None
+    task_jacobian: np.ndarray | None = None
+    task_jdot_qdot: np.ndarray | None = None
+
+
+def bundled_urdf_path(name: str) -> Path:
+    """Return the path of a URDF shipped with cbf_safety.
+
+    Args:
+        name: One of ``BUNDLED_ROBOTS`` ('fanuc_cr15ia_like', 'puma560').
+
+    Returns:
+        Path of ``cbf_safety/urdf/<name>.urdf`` inside the installed package.
+
+    Raises:
+        ModelLoadError: ``name`` is not a bundled robot, or its file is missing.
+    """
+    if name not in BUNDLED_ROBOTS:
+        raise ModelLoadError(f'unknown bundled robot {name!r}; known: {", ".join(BUNDLED_ROBOTS)}')
+    path = Path(str(resources.files('cbf_safety') / 'urdf' / f'{name}.urdf'))
+    if not path.is_file():
+        raise ModelLoadError(f'bundled URDF for {name!r} is missing from the installation: {path}')
+    return path
+
+
+def _one_line(exc: BaseException) -> str:
+    text = ' '.join(str(exc).split())
+    return text[:200] if text else type(exc).__name__
+
+
+class RobotModel:
+    """Pinocchio model of a fixed-base arm with control points and an optional task frame.
+
+    Every control point becomes a Pinocchio operational frame (``OP_FRAME``) placed at the
+    parent frame's placement times the point's offset, so Pinocchio itself computes its
+    Jacobian (eq. 10) and classical acceleration ``J_dot q_dot`` (eq. 16).
+
+    Attributes:
+        model: The Pinocchio model (with the control-point frames and armature).
+        data: The Pinocchio data filled by :meth:`snapshot` (other methods use their own).
+        n: Number of joints (= nq = nv).
+        joint_names: Joint names in configuration order.
+        position_lower: Lower position limits from the URDF [rad], shape (n,).
+        position_upper: Upper position limits from the URDF [rad], shape (n,).
+        velocity_limit: Velocity limits from the URDF [rad/s], shape (n,).
+        control_points: The control points, in the row order of the snapshot arrays.
+        task_frame: Name of the task frame, or None.
+    """
+
+    def __init__(self, urdf_path: str | Path, control_points: Sequence[ControlPoint] = (),
+                 task_frame: str | None = None, armature: np.ndarray | None = None) -> None:
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise ModelLoadError(f'URDF file not found: {path}')
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
+            raise ModelLoadError(f'cannot parse URDF {path}: {_one_line(exc)}') from exc
+        if model.nq != model.nv or model.nv == 0:
+            raise ModelLoadError(f'URDF {path} must describe a fixed-base arm of revolute or '
+                                 f'prismatic joints (nq={model.nq}, nv={model.nv})')
+        self.urdf_path = path
+        self.n = int(model.nv)
+        self.joint_names = [str(name) for name in list(model.names)[1:]]
+        self.position_lower = np.array(model.lowerPositionLimit, dtype=float)
+        self.position_upper = np.array(model.upperPositionLimit, dtype=float)
+        self.velocity_limit = np.array(model.velocityLimit, dtype=float)
+        model.gravity = pin.Motion(np.array([0.0, 0.0, -9.81]), np.zeros(3))
+
+        if armature is not None:
+            arm = np.array(armature, dtype=float)
+            if arm.shape != (self.n,) or not np.all(np.isfinite(arm)) or np.any(arm < 0.0):
+                raise ConfigError(f'armature must be {self.n} finite values >= 0 [kg m^2], '
+                                  f'got {armature!r}')
+            model.armature = arm
+
+        urdf_frames = [str(f.name) for f in model.frames]
+        self.control_points = tuple(control_points)
+        self._cp_frame_ids: list[int] = []
+        seen: set[str] = set()
+        for point in self.control_points:
+            if not isinstance(point, ControlPoint):
+                raise ConfigError(f'control points must be ControlPoint, got {point!r}')
+            if point.name in seen:
+                raise ConfigError(f'control point name {point.name!r} is used twice')
+            seen.add(point.name)
+            parent_id = self._existing_frame(model, point.frame, path, urdf_frames,
+                                             f'control point {point.name!r}')
+            parent = model.frames[parent_id]
+            placement = parent.placement * pin.SE3(np.eye(3), np.asarray(point.offset))
+            frame = pin.Frame(f'cbf_cp/{point.name}', parent.parentJoint, parent_id,
+                              placement, pin.FrameType.OP_FRAME)
+            self._cp_frame_ids.append(int(model.addFrame(frame, False)))
+
+        self.task_frame = task_frame
+        self._task_id: int | None = None
+        if task_frame is not None:
+            self._task_id = self._existing_frame(model, task_frame, path, urdf_frames,
+                                                 'task frame')
+
+        self.model = model
+        self.data = model.createData()
+        self._aux_data = model.createData()
+
+        k = len(self.control_points)
+        self._snapshot = KinematicsSnapshot(
+            q=np.zeros(self.n), v=np.zeros(self.n),
+            positions=np.zeros((k, 3)), jacobians=np.zeros((k, 3, self.n)),
+            jdot_qdot=np.zeros((k, 3)))
+        if self._task_id is not None:
+            self._snapshot.task_position = np.zeros(3)
+            self._snapshot.task_rotation = np.eye(3)
+            self._snapshot.task_jacobian = np.zeros((6, self.n))
+            self._snapshot.task_jdot_qdot = np.zeros(6)
+        self._zero_acc = np.zeros(self.n)
+
+    @staticmethod
+    def _existing_frame(model: pin.Model, name: str, path: Path, urdf_frames: list[str],
+                        what: str) -> int:
+        if not isinstance(name, str) or not model.existFrame(name):
+            body = [f for f in urdf_frames if f != 'universe']
+            known = ', '.join(body[:8]) + (', ...' if len(body) > 8 else '')
+            raise ModelLoadError(f'{what} names unknown frame {name!r} in {path.name}; '
+                                 f'known frames include: {known}')
+        return int(model.getFrameId(name))
+
+    @classmethod
+    def bundled(cls, name: str, control_points: Sequence[ControlPoint] = (),
+                task_frame: str | None = None) -> 'RobotModel':
+        """Load one of the URDFs shipped with cbf_safety.
+
+        Args:
+            name: 'fanuc_cr15ia_like' or 'puma560'; the PUMA gets ``PUMA560_ARMATURE``.
+            control_points: Control points to attach (see :class:`ControlPoint`).
+            task_frame: Optional frame whose pose and 6-D Jacobian the snapshot reports.
+
+        Returns:
+            The loaded model.
+
+        Raises:
+            ModelLoadError: Unknown robot name or unknown frame.
+        """
+        armature = PUMA560_ARMATURE if name == 'puma560' else None
+        return cls(bundled_urdf_path(name), control_points, task_frame, armature)
+
+    def _vector(self, x: np.ndarray, what: str) -> np.ndarray:
+        arr = np.asarray(x, dtype=float)
+        if arr.shape != (self.n,) or not np.isfinite(arr).all():
+            raise BadInputError(f'{what} must be {self.n} finite numbers, got shape '
+                                f'{arr.shape}: {x!r}')
+        return arr
+
+    def snapshot(self, q: np.ndarray, v: np.ndarray) -> KinematicsSnapshot:
+        """Compute control-point positions, Jacobians and ``J_dot q_dot`` for one cycle.
+
+        One ``forwardKinematics(q, v, 0)``, ``computeJointJacobians`` and
+        ``updateFramePlacements``; then per control point the world-aligned translational
+        Jacobian (eq. 10) and the classical acceleration at q_ddot = 0, which is the drift
+        ``J_dot q_dot`` of eq. (16).
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+            v: Joint velocities [rad/s], shape (n,).
+
+        Returns:
+            The model's snapshot object; its arrays are overwritten by the next call.
+
+        Raises:
+            BadInputError: ``q`` or ``v`` has the wrong shape or is not finite.
+        """
+        q = self._vector(q, 'q')
+        v = self._vector(v, 'v')
+        model, data, snap = self.model, self.data, self._snapshot
+        pin.forwardKinematics(model, data, q, v, self._zero_acc)
+        pin.computeJointJacobians(model, data)
+        pin.updateFramePlacements(model, data)
+        world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        snap.q[:] = q
+        snap.v[:] = v
+        for i, fid in enumerate(self._cp_frame_ids):
+            snap.positions[i] = data.oMf[fid].translation
+            snap.jacobians[i] = pin.getFrameJacobian(model, data, fid, world)[:3]
+            snap.jdot_qdot[i] = pin.getFrameClassicalAcceleration(model, data, fid,
+                                                                  world).linear
+        if self._task_id is not None:
+            fid = self._task_id
+            snap.task_position[:] = data.oMf[fid].translation
+            snap.task_rotation[:] = data.oMf[fid].rotation
+            snap.task_jacobian[:] = pin.getFrameJacobian(model, data, fid, world)
+            snap.task_jdot_qdot[:] = pin.getFrameClassicalAcceleration(model, data, fid,
+                                                                       world).vector
+        return snap
+
+    def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:
+        """Return the world position [m] of a URDF frame or control point at ``q``.
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+            frame: A frame name of the URDF, or the name of a control point.
+
+        Returns:
+            A new array of shape (3,).
+
+        Raises:
+            ModelLoadError: ``frame`` is neither a frame nor a control point.
+        """
+        q = self._vector(q, 'q')
+        names = [p.name for p in self.control_points]
+        if frame in names and not self.model.existFrame(frame):
+            fid = self._cp_frame_ids[names.index(frame)]
+        else:
+            fid = self._existing_frame(self.model, frame, self.urdf_path,
+                                       [str(f.name) for f in self.model.frames], 'frame')
+        pin.forwardKinematics(self.model, self._aux_data, q)
+        return pin.updateFramePlacement(self.model, self._aux_data, fid).translation.copy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Return the joint-space inertia D(q) of eq. (13), armature included [kg m^2].
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+
+        Returns:
+            A new symmetric (n, n) array (Pinocchio's CRBA fills only the upper triangle).
+        """
+        q = self._vector(q, 'q')
+        upper = np.triu(pin.crba(self.model, self._aux_data, q))
+        return upper + np.triu(upper, 1).T
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Return the generalized gravity torques G(q) of eq. (13) [N m], gravity along -z.
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+
+        Returns:
+            A new array of shape (n,).
+        """
+        q = self._vector(q, 'q')
+        return pin.computeGeneralizedGravity(self.model, self._aux_data, q).copy()
+
+    def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Solve eq. (13) for the joint accelerations, armature included (Pinocchio ABA).
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+            v: Joint velocities [rad/s], shape (n,).
+            tau: Joint torques [N m], shape (n,).
+
+        Returns:
+            q_ddot = D(q)^-1 (tau - C(q, v) v - G(q)) [rad/s^2], a new array of shape (n,).
+        """
+        q = self._vector(q, 'q')
+        v = self._vector(v, 'v')
+        tau = self._vector(tau, 'tau')
+        return pin.aba(self.model, self._aux_data, q, v, tau).copy()
+
+    def clamp_to_limits(self, q: np.ndarray) -> np.ndarray:
+        """Return a copy of ``q`` clipped to the URDF position limits [rad]."""
+        return np.clip(self._vector(q, 'q'), self.position_lower, self.position_upper)
