@@ -27,6 +27,7 @@ TEST_REQUIRES = [
     'hypothesis',
     'flake8',
     'pydocstyle',
+    'daqp',
 ]
 
 

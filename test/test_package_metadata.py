@@ -27,6 +27,7 @@ TEST_PIP_TO_ROSDEP = {
     'hypothesis': {'python3-hypothesis'},
     'flake8': {'python3-flake8'},
     'pydocstyle': {'python3-pydocstyle'},
+    'daqp': {'python3-daqp-pip'},
 }
 
 

@@ -65,8 +65,8 @@ class SafetyFilterSettings:
     eps_abs: float = 1e-9
     max_iter: int = 200
     feasibility_tol: float = 1e-7
-    slack_weight: float = 1e6
-    slack_linear_weight: float = 1e3
+    slack_weight: float = 1e4
+    slack_linear_weight: float = 1e2
 
     def __post_init__(self) -> None:
         for name in ('eps_abs', 'feasibility_tol', 'slack_weight', 'slack_linear_weight'):
@@ -112,7 +112,9 @@ class _ProxQP:
         self.qp.settings.eps_rel = 0.0
         self.qp.settings.check_duality_gap = True
         self.qp.settings.eps_duality_gap_abs = settings.eps_abs
-        self.qp.settings.eps_duality_gap_rel = 0.0
+        # A tiny relative part lets the heavily weighted relaxed QP (objective ~1e4 larger)
+        # meet the gap test; on the main QP it is far below eps_abs.
+        self.qp.settings.eps_duality_gap_rel = 1e-13
         self.qp.settings.max_iter = int(settings.max_iter)
         self.qp.settings.verbose = False
         self.upper_c = np.full(m, _INF)

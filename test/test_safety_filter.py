@@ -1,0 +1,117 @@
+"""The ProxQP safety filter: exact where it should be, never NaN, and a defined fallback."""
+
+import daqp
+import numpy as np
+import pytest
+
+from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.safety_filter import FilterStatus, SafetyFilterQP
+
+
+def _exact(h, g, a, b, lower, upper) -> np.ndarray:
+    """The reference: DAQP, an exact dual active-set solver."""
+    m = a.shape[0]
+    x, _, exitflag, _ = daqp.solve(h, g, a, np.concatenate([upper, np.full(m, 1e30)]),
+                                   np.concatenate([lower, b]), primal_tol=1e-12)
+    assert exitflag == 1
+    return np.asarray(x)
+
+
+def test_returns_u_des_unchanged_when_nothing_binds() -> None:
+    """Eq. (3): with slack rows and a roomy box, u* = u_des (to solver precision)."""
+    qp = SafetyFilterQP(n=3, max_rows=2)
+    u_des = np.array([0.5, -1.0, 2.0])
+    a = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]])
+    b = a @ u_des - 1.0
+    result = qp.solve(np.eye(3), -u_des, a, b, -np.full(3, 10.0), np.full(3, 10.0))
+    assert result.status is FilterStatus.OPTIMAL
+    np.testing.assert_allclose(result.u, u_des, atol=1e-8)
+    assert result.active_rows.size == 0 and result.max_violation == 0.0
+
+
+def test_binding_row_is_met_to_1e7_and_reported_active() -> None:
+    """A binding CBF row holds to 1e-7 and its index is in active_rows."""
+    qp = SafetyFilterQP(n=2, max_rows=3)
+    u_des = np.array([1.0, 1.0])
+    a = np.array([[-1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    b = np.array([-0.2, -5.0, -5.0])  # u0 <= 0.2 binds, the others do not
+    result = qp.solve(np.eye(2), -u_des, a, b, -np.full(2, 10.0), np.full(2, 10.0))
+    assert result.status is FilterStatus.OPTIMAL
+    assert np.all(a @ result.u - b >= -1e-7)
+    np.testing.assert_allclose(result.u, [0.2, 1.0], atol=1e-7)
+    assert list(result.active_rows) == [0]
+
+
+@pytest.mark.parametrize('m', [1, 8, 32])
+def test_matches_exact_solver_on_random_feasible_problems(m: int) -> None:
+    """On 200 random feasible problems per size, warm-started, |x − x_ref| ≤ 1e-6."""
+    rng = np.random.default_rng(m)
+    n = 6
+    qp = SafetyFilterQP(n=n, max_rows=m)
+    worst = 0.0
+    for _ in range(200):
+        jac = rng.normal(size=(6, n))
+        h = jac.T @ jac + 0.1 * np.eye(n)
+        g = -h @ (3.0 * rng.normal(size=n))
+        x0 = rng.normal(size=n)  # a feasible point, so the problem is feasible
+        a = rng.normal(size=(m, n))
+        b = a @ x0 - rng.uniform(0.0, 2.0, m)
+        lower, upper = np.minimum(x0, -5.0) - 0.1, np.maximum(x0, 5.0) + 0.1
+        result = qp.solve(h, g, a, b, lower, upper)
+        assert result.status is FilterStatus.OPTIMAL
+        assert np.all(a @ result.u - b >= -1e-7)
+        worst = max(worst, float(np.max(np.abs(result.u - _exact(h, g, a, b, lower, upper)))))
+    assert worst <= 1e-6
+
+
+def test_infeasible_rows_fall_back_to_the_relaxed_qp() -> None:
+    """Contradicting rows: RELAXED, box kept, the violation shared as the slack says."""
+    qp = SafetyFilterQP(n=2, max_rows=2)
+    a = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    b = np.array([1.0, 1.0])  # u0 ≥ 1 and u0 ≤ −1
+    result = qp.solve(np.eye(2), np.array([0.0, -0.5]), a, b, -np.full(2, 3.0), np.full(2, 3.0))
+    assert result.status is FilterStatus.RELAXED and result.reason
+    np.testing.assert_allclose(result.u, [0.0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(result.slack, [1.0, 1.0], atol=1e-6)
+
+
+def test_relaxed_qp_pushes_to_the_limit_not_just_brakes() -> None:
+    """A row the box cannot meet: the relaxed QP goes as far as the box allows toward it."""
+    qp = SafetyFilterQP(n=3, max_rows=1)
+    a = np.array([[1.0, 1.0, 0.0]])
+    b = np.array([50.0])  # needs u0 + u1 ≥ 50, the box allows 20
+    result = qp.solve(np.eye(3), np.array([1.0, 1.0, 1.0]), a, b, -np.full(3, 10.0),
+                      np.full(3, 10.0), stop=np.zeros(3))
+    assert result.status is FilterStatus.RELAXED
+    np.testing.assert_allclose(result.u[:2], [10.0, 10.0], atol=1e-6)
+    assert np.all(np.abs(result.u) <= 10.0 + 1e-9)
+
+
+def test_non_finite_data_gives_the_stop_never_nan() -> None:
+    """A NaN in the QP data: the clipped stop command, reported as STOP, no NaN."""
+    qp = SafetyFilterQP(n=2, max_rows=1)
+    stop = np.array([-50.0, 0.3])
+    result = qp.solve(np.eye(2), np.array([np.nan, 0.0]), np.array([[1.0, 0.0]]),
+                      np.array([0.0]), -np.ones(2), np.ones(2), stop=stop)
+    assert result.status is FilterStatus.STOP and 'non-finite' in result.reason
+    np.testing.assert_allclose(result.u, [-1.0, 0.3])
+
+
+def test_recovers_after_a_fallback_and_grows_for_more_rows() -> None:
+    """After an infeasible call the next feasible one is OPTIMAL again; more rows than
+    max_rows grow the problem instead of failing."""
+    qp = SafetyFilterQP(n=2, max_rows=1)
+    box = (-np.ones(2), np.ones(2))
+    assert qp.solve(np.eye(2), np.zeros(2), np.array([[1.0, 0.0]]), np.array([5.0]),
+                    *box).status is FilterStatus.RELAXED
+    a = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    result = qp.solve(np.eye(2), np.array([1.0, 1.0]), a, np.array([0.0, 0.0, 0.5]), *box)
+    assert result.status is FilterStatus.OPTIMAL and qp.max_rows == 3
+    np.testing.assert_allclose(result.u, [0.25, 0.25], atol=1e-7)
+
+
+def test_empty_box_is_refused() -> None:
+    """lower > upper is a caller error, refused by name."""
+    qp = SafetyFilterQP(n=1, max_rows=1)
+    with pytest.raises(ConfigError, match='box'):
+        qp.solve(np.eye(1), np.zeros(1), np.zeros((0, 1)), np.zeros(0), np.ones(1), -np.ones(1))
