@@ -71,7 +71,10 @@ def test_infeasible_rows_fall_back_to_the_relaxed_qp() -> None:
     b = np.array([1.0, 1.0])  # u0 ≥ 1 and u0 ≤ −1
     result = qp.solve(np.eye(2), np.array([0.0, -0.5]), a, b, -np.full(2, 3.0), np.full(2, 3.0))
     assert result.status is FilterStatus.RELAXED and result.reason
-    np.testing.assert_allclose(result.u, [0.0, 0.5], atol=1e-6)
+    # u0 is set by the slack (far above the task), u1 by the task alone, only to ~1e-3:
+    # the relaxed QP scales the task down by 1e6 and its tolerance is absolute.
+    assert result.u[0] == pytest.approx(0.0, abs=1e-6)
+    assert result.u[1] == pytest.approx(0.5, abs=1e-3)
     np.testing.assert_allclose(result.slack, [1.0, 1.0], atol=1e-6)
 
 
@@ -85,6 +88,31 @@ def test_relaxed_qp_pushes_to_the_limit_not_just_brakes() -> None:
     assert result.status is FilterStatus.RELAXED
     np.testing.assert_allclose(result.u[:2], [10.0, 10.0], atol=1e-6)
     assert np.all(np.abs(result.u) <= 10.0 + 1e-9)
+
+
+def test_relaxed_slack_is_measured_in_units_of_u() -> None:
+    """Rows scaled to unit norm: a weak row (small gain) is not the cheap one to break.
+
+    u ≥ 2.0554 (gain 4e-4, a barrier near its boundary) against u ≤ 2.0039 (gain 1): the
+    relaxed answer splits the difference in u instead of giving up the weak row.
+    """
+    qp = SafetyFilterQP(n=1, max_rows=2)
+    gain = 4e-4
+    a = np.array([[gain], [-1.0]])
+    b = np.array([gain * 2.0554, -2.0039])
+    result = qp.solve(np.eye(1), np.array([1.0]), a, b, -np.full(1, 5.0), np.full(1, 5.0))
+    assert result.status is FilterStatus.RELAXED
+    assert 2.0039 - 1e-6 <= result.u[0] <= 2.0554 + 1e-6
+
+
+def test_relaxed_rows_replace_the_softened_rows() -> None:
+    """relaxed_rows are what the relaxed QP softens (e.g. "accelerate away" rows)."""
+    qp = SafetyFilterQP(n=1, max_rows=1)
+    a, b = np.array([[0.0]]), np.array([1.0])  # a row no input can meet
+    result = qp.solve(np.eye(1), np.zeros(1), a, b, -np.ones(1), np.ones(1),
+                      relaxed_rows=(np.array([[1.0]]), np.array([5.0])))
+    assert result.status is FilterStatus.RELAXED
+    assert result.u[0] == pytest.approx(1.0, abs=1e-6)  # as far as the box allows
 
 
 def test_non_finite_data_gives_the_stop_never_nan() -> None:

@@ -35,12 +35,18 @@ class BarrierRows:
         lf: (k,) the part of ḣ independent of u (drift and ∂h/∂t).
         distance: (k,) signed distance in m where the barrier has one (surface to surface),
             else None. Reported only; never used in the constraint.
+        escape_lg, escape_lf: (k, n) and (k,), where the barrier has them: the affine form
+            d̈ = escape_lf + escape_lg·u of the separating acceleration, which the filter's
+            relaxed QP maximises for barriers already violated (see
+            :class:`DistanceVelocityBarrier`); else None.
     """
 
     h: np.ndarray
     lg: np.ndarray
     lf: np.ndarray
     distance: np.ndarray | None = None
+    escape_lg: np.ndarray | None = None
+    escape_lf: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -196,14 +202,24 @@ class DistanceVelocityBarrier:
 
     where ρ is the centre distance, n̂ the unit vector from obstacle to point and w the
     relative velocity; ḣ = ḋ (ḋ > 0) or ḣ = ḋ − ḋ d̈ / a_max. h is C¹ across ḋ = 0.
+    ``radius_m`` (sum of the two radii) may be one value per row, for stacked pairs.
+
+    The input's influence on ḣ, −(ḋ/a_max) n̂ᵀJ, vanishes as ḋ → 0 and is zero while
+    separating: once noise or delay has pushed h below 0, no q̈ can meet ḣ ≥ −γh > 0 near
+    ḋ = 0. The rows therefore also carry d̈ itself (``escape_lg``, ``escape_lf``), so the
+    filter's fallback can accelerate the point away instead (d̈ ≥ a_max, softened).
     """
 
     a_max: float
-    radius_m: float
+    radius_m: float | np.ndarray
 
     def __post_init__(self) -> None:
         _positive('a_max', self.a_max)
-        _nonnegative('radius_m', self.radius_m)
+        radius = np.asarray(self.radius_m, dtype=float)
+        if radius.ndim > 1 or not np.all(np.isfinite(radius)) or np.any(radius < 0.0):
+            raise ConfigError(f'radius_m must be finite and >= 0 (a scalar or one per row), '
+                              f'got {self.radius_m!r}')
+        object.__setattr__(self, 'radius_m', radius if radius.ndim else float(radius))
 
     def rows(self, position: ArrayLike, velocity: ArrayLike, jacobian: ArrayLike,
              jdot_qdot: ArrayLike, obstacle_position: ArrayLike, obstacle_velocity: ArrayLike,
@@ -242,7 +258,7 @@ class DistanceVelocityBarrier:
         h = np.where(approaching, d - d_dot ** 2 / (2.0 * self.a_max), d)
         lf = d_dot + scale * d_ddot_drift
         lg = scale[:, None] * d_ddot_gain
-        return BarrierRows(h, lg, lf, d)
+        return BarrierRows(h, lg, lf, d, escape_lg=d_ddot_gain, escape_lf=d_ddot_drift)
 
 
 @dataclass(frozen=True)

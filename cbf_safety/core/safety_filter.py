@@ -8,10 +8,10 @@ where each barrier contributes rows ``A u ≥ b`` (see :mod:`cbf_safety.core.bar
 box carries the input, joint-velocity and joint-acceleration limits. When the QP has no
 solution the filter falls back in a fixed ladder and says which step it took:
 
-1. ``RELAXED``: the same QP with every barrier row softened by a slack s ≥ 0
-   (``A u + s ≥ b``) penalised far above the task, the box kept hard. It is always feasible
-   and drives the barriers toward safety as fast as the limits allow (e.g. moves the robot
-   away from an obstacle that keeps coming), rather than only braking.
+1. ``RELAXED``: the same QP with every barrier row, scaled to unit norm, softened by a
+   slack s ≥ 0 (``A u + s ≥ b``) penalised far above the task, the box kept hard. It is
+   always feasible and drives the barriers toward safety as fast as the limits allow (e.g.
+   moves the robot away from an obstacle that keeps coming), rather than only braking.
 2. ``STOP``: if even that fails, the caller's strongest stop (e.g. −q̇/dt), clipped to the box.
 
 The answer is checked, not trusted. Measured on this problem shape (n = 6, 8 rows, random
@@ -65,8 +65,8 @@ class SafetyFilterSettings:
     eps_abs: float = 1e-9
     max_iter: int = 200
     feasibility_tol: float = 1e-7
-    slack_weight: float = 1e4
-    slack_linear_weight: float = 1e2
+    slack_weight: float = 1e6
+    slack_linear_weight: float = 1e3
 
     def __post_init__(self) -> None:
         for name in ('eps_abs', 'feasibility_tol', 'slack_weight', 'slack_linear_weight'):
@@ -112,9 +112,7 @@ class _ProxQP:
         self.qp.settings.eps_rel = 0.0
         self.qp.settings.check_duality_gap = True
         self.qp.settings.eps_duality_gap_abs = settings.eps_abs
-        # A tiny relative part lets the heavily weighted relaxed QP (objective ~1e4 larger)
-        # meet the gap test; on the main QP it is far below eps_abs.
-        self.qp.settings.eps_duality_gap_rel = 1e-13
+        self.qp.settings.eps_duality_gap_rel = 0.0
         self.qp.settings.max_iter = int(settings.max_iter)
         self.qp.settings.verbose = False
         self.upper_c = np.full(m, _INF)
@@ -193,8 +191,8 @@ class SafetyFilterQP:
         self._relaxed.reset()
 
     def solve(self, hessian: ArrayLike, gradient: ArrayLike, a: ArrayLike, b: ArrayLike,
-              lower: ArrayLike, upper: ArrayLike, stop: ArrayLike | None = None
-              ) -> FilterResult:
+              lower: ArrayLike, upper: ArrayLike, stop: ArrayLike | None = None,
+              relaxed_rows: tuple[ArrayLike, ArrayLike] | None = None) -> FilterResult:
         """Filter one command.
 
         Args:
@@ -205,6 +203,9 @@ class SafetyFilterQP:
             lower: (n,) lower bounds on u.
             upper: (n,) upper bounds on u (≥ lower).
             stop: (n,) the strongest stop command for the last fallback; default zero.
+            relaxed_rows: (A', b') of the same shape as (A, b) to soften in the relaxed QP
+                instead of (A, b) (e.g. rows that push an already violated barrier back,
+                where its own row has lost its grip); default (A, b).
 
         Returns:
             The command and how it was obtained; ``u`` is finite and within the box.
@@ -239,6 +240,12 @@ class SafetyFilterQP:
         reason = 'QP infeasible' if not solved else f'QP answer violates rows by {violation:.2e}'
         self._main.reset()
 
+        if relaxed_rows is not None:
+            a_soft = np.asarray(relaxed_rows[0], dtype=float).reshape(m, n)
+            b_soft = np.asarray(relaxed_rows[1], dtype=float).reshape(m)
+            if np.all(np.isfinite(a_soft)) and np.all(np.isfinite(b_soft)):
+                self._c[:m] = a_soft
+                self._l[:m] = b_soft
         u, slack, iterations, ok = self._solve_relaxed(h, g, a, b, lower, upper)
         if ok:
             return self._result(u, FilterStatus.RELAXED, a, b, slack, iterations, start, reason)
@@ -248,20 +255,27 @@ class SafetyFilterQP:
                        lower: np.ndarray, upper: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, int, bool]:
         n, m = self.n, a.shape[0]
-        scale = max(float(np.max(np.abs(np.diag(h)))), 1e-12)
+        # Slack first, task a distant second: the task is scaled *down* (rather than the slack
+        # up) so the objective stays of order ‖s‖² and ProxQP's duality-gap test stays usable.
+        task_scale = 1.0 / (max(float(np.max(np.abs(np.diag(h)))), 1e-12)
+                            * self.settings.slack_weight)
         hr, gr = self._h_relaxed, self._g_relaxed
-        hr[:n, :n] = h
+        hr[:n, :n] = h * task_scale
         hr[n:, n:] = 0.0
-        hr[range(n, n + self.max_rows), range(n, n + self.max_rows)] = (
-            self.settings.slack_weight * scale)
-        gr[:n] = g
-        gr[n:] = self.settings.slack_linear_weight * scale
-        self._c_relaxed[:, :n] = self._c
+        hr[range(n, n + self.max_rows), range(n, n + self.max_rows)] = 1.0
+        gr[:n] = g * task_scale
+        gr[n:] = self.settings.slack_linear_weight / self.settings.slack_weight
+        # Each softened row is scaled to unit norm, so every slack is in units of u: a row
+        # with a small gain (a barrier near its boundary) is not the cheap one to break.
+        norms = np.linalg.norm(self._c, axis=1)
+        row_scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
+        self._c_relaxed[:, :n] = self._c * row_scale[:, None]
+        lower_c = np.where(self._l > -_INF, self._l * row_scale, -_INF)
         self._lower_relaxed[:n] = lower
         self._upper_relaxed[:n] = upper
-        x, solved, iterations = self._relaxed.solve(hr, gr, self._c_relaxed, self._l,
+        x, solved, iterations = self._relaxed.solve(hr, gr, self._c_relaxed, lower_c,
                                                     self._lower_relaxed, self._upper_relaxed)
-        u, slack = x[:n], np.maximum(x[n:n + m], 0.0)
+        u, slack = x[:n], np.maximum(x[n:n + m], 0.0) / row_scale[:m]
         in_box = np.all(u >= lower - self.settings.feasibility_tol) and np.all(
             u <= upper + self.settings.feasibility_tol)
         ok = bool(solved and in_box and np.all(np.isfinite(x)))

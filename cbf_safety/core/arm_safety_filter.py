@@ -1,0 +1,259 @@
+"""The experiment's safety filter, eq. (18): joint accelerations for an arm near obstacles.
+
+Every control cycle:
+
+    q̈* = argmin ‖W(u_des − J q̈ − J̇q̇)‖² + λ‖q̈ + k_d q̇‖²
+         s.t. ḣ_ij ≥ −γ h_ij  for every control point i and obstacle j   (eq. (17) barrier)
+              |q̇ + q̈ Δt| ≤ q̇_max,  |q̈| ≤ q̈_max                          (joint limits)
+
+with J, J̇q̇ of the task frame (eq. (16)), W weighting position against orientation, and a
+small λ that keeps the Hessian positive definite near singularities. The result is
+integrated into the position command (Section VII-A): q̇ ← q̇ + q̈Δt, q ← q + q̇Δt + ½q̈Δt².
+The command chain (integrator) is the filter's own state; the kinematics and barriers are
+evaluated at the *planning* state, which is the predicted state at the time the command
+takes effect (Section VII-B) or, without the predictor, the measured one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from cbf_safety.core.barriers import DistanceVelocityBarrier
+from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.robot_model import RobotModel
+from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
+                                           SafetyFilterSettings)
+
+
+#: The relaxed QP asks a violated pair for d̈ ≥ ESCAPE_FACTOR·a_max (soft: "as hard as possible").
+ESCAPE_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class ObstacleSet:
+    """Obstacle points (positions, velocities, accelerations), all (N, 3), SI, world frame."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+
+    @staticmethod
+    def empty() -> 'ObstacleSet':
+        """No obstacle."""
+        return ObstacleSet(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
+
+    @property
+    def count(self) -> int:
+        """Number of obstacle points N."""
+        return int(self.positions.shape[0])
+
+
+def _per_joint(name: str, value: float | ArrayLike, n: int) -> np.ndarray:
+    array = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
+        raise ConfigError(f'{name} must be > 0 (a scalar or {n} values), got {value!r}')
+    return array
+
+
+@dataclass(frozen=True)
+class ArmSafetyFilterConfig:
+    """Parameters of the eq. (18) filter (the ``safety_filter`` node's parameters).
+
+    Attributes:
+        gamma: class-K gain γ of ḣ ≥ −γh, 1/s.
+        a_max: deceleration a_max in h(d, ḋ) of eq. (17), m/s².
+        obstacle_radius: radius of the obstacle sphere, m.
+        safety_margin: added to the radii inside the filter only, m (estimate noise near
+            h ≈ 0 would otherwise turn the boundary into real contact).
+        max_joint_velocity: q̇_max, rad/s (scalar or per joint).
+        max_joint_acceleration: q̈_max, rad/s² (scalar or per joint).
+        period_s: control period Δt, s.
+        rotation_weight: weight of the orientation error against the position error, m²/rad².
+        regularization: λ, relative weight of the joint-space term (keeps H definite).
+        joint_damping: k_d of the joint-space term, 1/s.
+    """
+
+    gamma: float = 5.0
+    a_max: float = 3.0
+    obstacle_radius: float = 0.05
+    safety_margin: float = 0.03
+    max_joint_velocity: float | np.ndarray = 2.0
+    max_joint_acceleration: float | np.ndarray = 8.0
+    period_s: float = 0.008
+    rotation_weight: float = 0.3
+    regularization: float = 1e-3
+    joint_damping: float = 2.0
+    settings: SafetyFilterSettings = field(default_factory=SafetyFilterSettings)
+
+    def __post_init__(self) -> None:
+        for name in ('gamma', 'a_max', 'period_s', 'rotation_weight', 'regularization'):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0.0:
+                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        for name in ('obstacle_radius', 'safety_margin', 'joint_damping'):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value < 0.0:
+                raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+
+
+@dataclass(frozen=True)
+class ArmCommand:
+    """One cycle's output of the filter.
+
+    Attributes:
+        q: (n,) commanded joint positions, rad.
+        v: (n,) commanded joint velocities, rad/s.
+        acceleration: (n,) the filtered q̈*, rad/s².
+        result: the QP's result (status, solve time, active rows).
+        barrier: (k,) h of each control point against its nearest obstacle (with the
+            margin, as the filter constrains it); +inf without obstacles.
+        distance: (k,) surface distance of each control point to its nearest obstacle,
+            without the margin, m; +inf without obstacles.
+        step_time_s: wall time of the whole step (kinematics, rows, solve, integration), s.
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    acceleration: np.ndarray
+    result: FilterResult
+    barrier: np.ndarray
+    distance: np.ndarray
+    step_time_s: float
+
+
+class ArmSafetyFilter:
+    """Eq. (18) on a :class:`RobotModel` with control points and a task frame."""
+
+    def __init__(self, robot: RobotModel, config: ArmSafetyFilterConfig, q0: ArrayLike,
+                 max_obstacles: int = 1) -> None:
+        if robot.task_frame is None or not robot.control_points:
+            raise ConfigError('the arm filter needs a robot model with control points and a '
+                              'task frame')
+        self.robot = robot
+        n = robot.n
+        self.n = n
+        self._radii = np.array([p.radius for p in robot.control_points])
+        self.configure(config)
+        self.qp = SafetyFilterQP(n, len(robot.control_points) * max(max_obstacles, 1),
+                                 config.settings)
+        self.q = np.array(q0, dtype=float).reshape(n)
+        self.v = np.zeros(n)
+        self._eye = np.eye(n)
+
+    def configure(self, config: ArmSafetyFilterConfig) -> None:
+        """Apply new parameters (e.g. γ changed at run time); the state is kept."""
+        n = self.n
+        self.config = config
+        self.max_velocity = _per_joint('max_joint_velocity', config.max_joint_velocity, n)
+        self.max_acceleration = _per_joint('max_joint_acceleration',
+                                           config.max_joint_acceleration, n)
+        self._weights = np.array([1.0, 1.0, 1.0] + [config.rotation_weight] * 3)
+        self._barriers: dict[int, DistanceVelocityBarrier] = {}
+
+    def _barrier(self, obstacle_count: int) -> DistanceVelocityBarrier:
+        """Return the eq. (17) barrier of all pairs for that many obstacles (cached)."""
+        barrier = self._barriers.get(obstacle_count)
+        if barrier is None:
+            cfg = self.config
+            radii = np.tile(self._radii + cfg.obstacle_radius + cfg.safety_margin,
+                            obstacle_count)
+            barrier = self._barriers[obstacle_count] = DistanceVelocityBarrier(cfg.a_max, radii)
+        return barrier
+
+    def reset(self, q: ArrayLike, v: ArrayLike | None = None) -> None:
+        """Restart the command chain at (q, v) and drop the QP's warm start."""
+        self.q = np.array(q, dtype=float).reshape(self.n)
+        self.v = np.zeros(self.n) if v is None else np.array(v, dtype=float).reshape(self.n)
+        self.qp.reset()
+
+    def acceleration_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on q̈ from |q̈| ≤ q̈_max and |q̇ + q̈Δt| ≤ q̇_max at the chain's q̇.
+
+        When q̇ is already beyond q̇_max (the limit was lowered at run time), the box
+        collapses to the strongest deceleration the acceleration limit allows.
+        """
+        dt = self.config.period_s
+        lower = np.maximum(-self.max_acceleration, (-self.max_velocity - self.v) / dt)
+        upper = np.minimum(self.max_acceleration, (self.max_velocity - self.v) / dt)
+        empty = lower > upper
+        brake = -np.sign(self.v) * self.max_acceleration
+        return np.where(empty, brake, lower), np.where(empty, brake, upper)
+
+    def brake_acceleration(self) -> np.ndarray:
+        """Return the strongest stop within the limits: q̈ = −q̇/Δt clipped to the box."""
+        lower, upper = self.acceleration_box()
+        return np.clip(-self.v / self.config.period_s, lower, upper)
+
+    def step(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
+             u_des: ArrayLike) -> ArmCommand:
+        """Filter one cycle and advance the command chain.
+
+        Args:
+            plan_q: (n,) joint positions at which the command will take effect, rad.
+            plan_v: (n,) joint velocities there, rad/s.
+            obstacles: obstacle points, predicted to the same time.
+            u_des: (6,) desired task-frame acceleration [m/s²; rad/s²].
+        """
+        start = time.perf_counter()
+        cfg = self.config
+        snap = self.robot.snapshot(np.asarray(plan_q, dtype=float),
+                                   np.asarray(plan_v, dtype=float))
+        jac = snap.task_jacobian
+        weighted = jac * self._weights[:, None]
+        residual = np.asarray(u_des, dtype=float) - snap.task_jdot_qdot
+        scale = max(float(np.trace(jac.T @ weighted)) / self.n, 1e-6)
+        reg = cfg.regularization * scale
+        hessian = jac.T @ weighted + reg * self._eye
+        gradient = -(weighted.T @ residual) + reg * cfg.joint_damping * snap.v
+
+        k, m = len(self._radii), obstacles.count
+        lower, upper = self.acceleration_box()
+        if m:
+            # All k·m point/obstacle pairs in one vectorised call, row r = j·k + i.
+            rows = self._barrier(m).rows(
+                np.tile(snap.positions, (m, 1)),
+                np.tile(np.einsum('kin,n->ki', snap.jacobians, snap.v), (m, 1)),
+                np.tile(snap.jacobians, (m, 1, 1)), np.tile(snap.jdot_qdot, (m, 1)),
+                np.repeat(obstacles.positions, k, axis=0),
+                np.repeat(obstacles.velocities, k, axis=0),
+                np.repeat(obstacles.accelerations, k, axis=0))
+            a_all, b_all = rows.constraint(cfg.gamma)
+            # Relaxed-QP rows: a pair already inside the margin (h < 0) asks for d̈ ≥ 3 a_max,
+            # softened: to accelerate away as hard as the limits allow, since its own row
+            # loses its grip near ḋ = 0.
+            violated = rows.h < 0.0
+            relaxed = (np.where(violated[:, None], rows.escape_lg, a_all),
+                       np.where(violated, ESCAPE_FACTOR * cfg.a_max - rows.escape_lf, b_all))
+            barrier = rows.h.reshape(m, k).min(axis=0)
+            distance = rows.distance.reshape(m, k).min(axis=0) + cfg.safety_margin
+        else:
+            a_all, b_all = np.zeros((0, self.n)), np.zeros(0)
+            relaxed = None
+            barrier = np.full(k, np.inf)
+            distance = np.full(k, np.inf)
+        result = self.qp.solve(hessian, gradient, a_all, b_all, lower, upper,
+                               stop=self.brake_acceleration(), relaxed_rows=relaxed)
+        qdd = result.u
+        dt = cfg.period_s
+        self.q = self.q + self.v * dt + 0.5 * qdd * dt * dt
+        self.v = self.v + qdd * dt
+        return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result, barrier, distance,
+                          time.perf_counter() - start)
+
+    def brake(self) -> ArmCommand:
+        """Advance the chain with the strongest stop (stale data: no QP is trusted)."""
+        start = time.perf_counter()
+        qdd = self.brake_acceleration()
+        dt = self.config.period_s
+        self.q = self.q + self.v * dt + 0.5 * qdd * dt * dt
+        self.v = self.v + qdd * dt
+        k = len(self._radii)
+        result = FilterResult(u=qdd, status=FilterStatus.STOP, solve_time_s=0.0,
+                              active_rows=np.zeros(0, dtype=int), slack=np.zeros(0),
+                              max_violation=0.0, iterations=0, reason='stale data')
+        return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result,
+                          np.full(k, np.nan), np.full(k, np.nan), time.perf_counter() - start)

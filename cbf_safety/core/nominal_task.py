@@ -1,0 +1,139 @@
+"""The nominal task of the experiment (Section VII-B): the flange goes back and forth on a line.
+
+A reference point moves along the segment ``line_start → line_end`` and back at ``speed``;
+a Cartesian PD law turns the tracking error into the desired acceleration u_des of eq. (18)
+(linear, plus an angular part that holds the flange's orientation).
+
+When the safety filter holds the flange back (an obstacle sits on the line), a purely
+time-based reference would run away and keep pulling the flange into the obstacle, a
+deadlock at h ≈ 0 that noise turns into contact. Here the reference *waits*: it advances at
+full speed while the flange is within ``wait_error_m / 2`` of it, slows linearly beyond, and
+stops at ``wait_error_m``, so the task resumes where it stood once the way is free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+
+from cbf_safety.core.errors import ConfigError
+
+
+def _vector3(name: str, value: ArrayLike) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise ConfigError(f'{name} must be 3 finite numbers (x, y, z in m), got {value!r}')
+    return array
+
+
+@dataclass(frozen=True)
+class LineTaskConfig:
+    """Parameters of the line task.
+
+    Attributes:
+        line_start: (3,) first end of the line in ``world``, m.
+        line_end: (3,) second end, m.
+        speed: speed of the reference along the line, m/s.
+        kp: position gain of the PD law, 1/s².
+        kd: velocity gain, 1/s.
+        kp_rotation: orientation gain, 1/s².
+        kd_rotation: angular velocity gain, 1/s.
+        wait_error_m: tracking error at which the reference stops and waits, m.
+    """
+
+    line_start: np.ndarray = field(default_factory=lambda: np.array([0.8, -0.4, 0.5]))
+    line_end: np.ndarray = field(default_factory=lambda: np.array([0.8, 0.4, 0.5]))
+    speed: float = 0.25
+    kp: float = 25.0
+    kd: float = 10.0
+    kp_rotation: float = 25.0
+    kd_rotation: float = 10.0
+    wait_error_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        start = _vector3('line_start', self.line_start)
+        end = _vector3('line_end', self.line_end)
+        if np.linalg.norm(end - start) < 1e-3:
+            raise ConfigError('line_start and line_end must be at least 1 mm apart')
+        object.__setattr__(self, 'line_start', start)
+        object.__setattr__(self, 'line_end', end)
+        for name in ('speed', 'kp', 'kd', 'kp_rotation', 'kd_rotation', 'wait_error_m'):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0.0:
+                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+
+    @property
+    def length_m(self) -> float:
+        """Length of the line, m."""
+        return float(np.linalg.norm(self.line_end - self.line_start))
+
+
+class LineTask:
+    """Back-and-forth line reference with a waiting reference and a Cartesian PD law."""
+
+    def __init__(self, config: LineTaskConfig, orientation: ArrayLike) -> None:
+        """Create the task.
+
+        Args:
+            config: the line and the gains.
+            orientation: (3, 3) rotation the flange holds (its start orientation), world.
+        """
+        self.config = config
+        self.orientation = np.array(orientation, dtype=float).reshape(3, 3)
+        self._direction = (config.line_end - config.line_start) / config.length_m
+        self.progress_m = 0.0
+        self._last_stamp: float | None = None
+
+    def reset(self) -> None:
+        """Put the reference back at line_start."""
+        self.progress_m = 0.0
+        self._last_stamp = None
+
+    def reference(self, progress_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return the reference position (m) and unit direction of motion at a progress."""
+        s = self.progress_m if progress_m is None else progress_m
+        length = self.config.length_m
+        phase = s % (2.0 * length)
+        if phase <= length:
+            return self.config.line_start + phase * self._direction, self._direction
+        return self.config.line_end - (phase - length) * self._direction, -self._direction
+
+    def update(self, stamp_s: float, position: ArrayLike, rotation: ArrayLike,
+               linear_velocity: ArrayLike, angular_velocity: ArrayLike) -> np.ndarray:
+        """Advance the reference to ``stamp_s`` and return u_des = (p̈_des, ω̇_des).
+
+        Args:
+            stamp_s: time of the state, s.
+            position: (3,) flange position, m.
+            rotation: (3, 3) flange orientation.
+            linear_velocity: (3,) flange velocity, m/s.
+            angular_velocity: (3,) flange angular velocity (world), rad/s.
+
+        Returns:
+            (6,) desired flange acceleration [linear m/s²; angular rad/s²] of eq. (18).
+        """
+        cfg = self.config
+        position = np.asarray(position, dtype=float)
+        reference, direction = self.reference()
+        error = float(np.linalg.norm(reference - position))
+        rate = float(np.clip(2.0 - 2.0 * error / cfg.wait_error_m, 0.0, 1.0))
+        if self._last_stamp is not None:
+            self.progress_m += rate * cfg.speed * max(stamp_s - self._last_stamp, 0.0)
+        self._last_stamp = stamp_s
+        reference, direction = self.reference()
+        ref_velocity = rate * cfg.speed * direction
+        linear = (cfg.kp * (reference - position)
+                  + cfg.kd * (ref_velocity - np.asarray(linear_velocity, dtype=float)))
+        rotation_error = pin.log3(self.orientation @ np.asarray(rotation, dtype=float).T)
+        angular = (cfg.kp_rotation * rotation_error
+                   - cfg.kd_rotation * np.asarray(angular_velocity, dtype=float))
+        return np.concatenate([linear, angular])
+
+    def line_distance(self, position: ArrayLike) -> float:
+        """Distance (m) from a point to the line segment: the deviation from the task."""
+        offset = np.asarray(position, dtype=float) - self.config.line_start
+        along = float(np.clip(offset @ self._direction, 0.0, self.config.length_m))
+        return float(np.linalg.norm(offset - along * self._direction))
