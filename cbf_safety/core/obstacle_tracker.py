@@ -42,7 +42,7 @@ class ObstacleTrackerConfig:
     window: int = 13
     polyorder: int = 2
     period_s: float = 0.01
-    stale_timeout_s: float = 0.1
+    stale_timeout_s: float = 0.2
     max_speed: float = 3.0
     workspace_radius_m: float = 5.0
     max_future_s: float = 0.05

@@ -1,0 +1,299 @@
+"""The nodes' ROS parameters: one table of names, defaults, ranges and descriptions.
+
+The table is the single source for the nodes (which declare each parameter with a
+descriptor built from it), for the offline replay (which reads the same parameter file,
+``config/experiment.yaml``, into an :class:`ExperimentConfig`), and for the test that checks
+the file and the code agree. Nothing here imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from cbf_safety.core.arm_safety_filter import ArmSafetyFilterConfig
+from cbf_safety.core.closed_loop import DEFAULT_CONTROL_POINTS, ExperimentConfig
+from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.core.nominal_task import LineTaskConfig
+from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
+from cbf_safety.core.robot_model import ControlPoint
+
+#: Start pose of the default experiment: flange on line_start, pointing down (solved with
+#: cbf_safety.core.inverse_kinematics.solve_pose; test/test_parameters.py re-solves it).
+START_POSITIONS = (-0.463648, 0.414274, -0.544415, 0.0, -0.612107, 0.463648)
+
+NODES = ('obstacle_tracker', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
+         'robot_driver_sim', 'bag_player', 'bag_recorder')
+
+#: Parameters every node of the pipeline shares (the ``/**`` section of the file).
+SHARED = ('robot_description', 'delay')
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One declared parameter.
+
+    Attributes:
+        name: parameter name.
+        default: default value (its Python type fixes the ROS type).
+        description: what it is, with its unit.
+        low: smallest allowed value (numbers, each element of arrays); None for no bound.
+        high: largest allowed value; None for no bound.
+        read_only: True where a change at run time makes no sense.
+        low_exclusive: the value must be strictly above ``low`` (checked by the node,
+            since ROS ranges are inclusive).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+    low_exclusive: bool = False
+
+    def check(self, value: Any) -> str | None:
+        """Return why ``value`` is not acceptable, or None when it is."""
+        expected = type(self.default)
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if expected is list:
+            if not isinstance(value, (list, tuple)):
+                return f'{self.name} must be a list, got {type(value).__name__}'
+            items = list(value)
+            sample = self.default[0] if self.default else None
+            if isinstance(sample, str):
+                if not all(isinstance(v, str) for v in items):
+                    return f'{self.name} must be a list of strings'
+                return None
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+                return f'{self.name} must be a list of numbers'
+            return self._check_numbers([float(v) for v in items])
+        if not isinstance(value, expected) or (expected is not bool and isinstance(value, bool)):
+            return (f'{self.name} must be of type {expected.__name__}, '
+                    f'got {type(value).__name__} {value!r}')
+        if expected in (int, float):
+            return self._check_numbers([float(value)])
+        return None
+
+    def _check_numbers(self, values: list[float]) -> str | None:
+        for v in values:
+            if not math.isfinite(v):
+                return f'{self.name} must be finite, got {v!r}'
+            if self.low is not None and (v < self.low or (self.low_exclusive and v <= self.low)):
+                sign = '>' if self.low_exclusive else '>='
+                return f'{self.name} must be {sign} {self.low:g}, got {v:g}'
+            if self.high is not None and v > self.high:
+                return f'{self.name} must be <= {self.high:g}, got {v:g}'
+        return None
+
+
+_CP_NAMES = [name for name, _ in DEFAULT_CONTROL_POINTS]
+_CP_RADII = [radius for _, radius in DEFAULT_CONTROL_POINTS]
+_FILTER = ArmSafetyFilterConfig()
+_TASK = LineTaskConfig()
+_TRACKER = ObstacleTrackerConfig()
+
+PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
+    'obstacle_tracker': (
+        ParameterSpec('input_topics', ['/vicon/box/box'],
+                      'TransformStamped topics, one per tracked obstacle point', read_only=True),
+        ParameterSpec('window', _TRACKER.window, 'Savitzky-Golay window [samples]', 3, 101,
+                      read_only=True),
+        ParameterSpec('polyorder', _TRACKER.polyorder, 'Savitzky-Golay polynomial order', 1, 6,
+                      read_only=True),
+        ParameterSpec('sample_period', _TRACKER.period_s, 'nominal mocap period [s]', 1e-4, 1.0,
+                      read_only=True),
+        ParameterSpec('stale_timeout', _TRACKER.stale_timeout_s,
+                      'an obstacle without a sample for this long is stale [s]', 0.0, 10.0,
+                      low_exclusive=True),
+        ParameterSpec('max_speed', _TRACKER.max_speed,
+                      'fastest plausible obstacle; larger jumps are rejected [m/s]', 0.0, 100.0,
+                      low_exclusive=True),
+        ParameterSpec('workspace_radius', _TRACKER.workspace_radius_m,
+                      'samples farther from the world origin are rejected [m]', 0.0, 1000.0,
+                      low_exclusive=True),
+    ),
+    'delay_predictor': (
+        ParameterSpec('predict_acceleration', False,
+                      'extrapolate the obstacle with 1/2 a tau^2 too (else constant velocity)'),
+    ),
+    'nominal_trajectory': (
+        ParameterSpec('line_start', _TASK.line_start.tolist(),
+                      'first end of the line, xyz in world [m]', -10.0, 10.0),
+        ParameterSpec('line_end', _TASK.line_end.tolist(),
+                      'second end of the line, xyz in world [m]', -10.0, 10.0),
+        ParameterSpec('speed', _TASK.speed, 'speed along the line [m/s]', 0.0, 2.0,
+                      low_exclusive=True),
+        ParameterSpec('kp', _TASK.kp, 'Cartesian position gain [1/s^2]', 0.0, 1e4,
+                      low_exclusive=True),
+        ParameterSpec('kd', _TASK.kd, 'Cartesian velocity gain [1/s]', 0.0, 1e3,
+                      low_exclusive=True),
+        ParameterSpec('wait_error', _TASK.wait_error_m,
+                      'tracking error at which the reference waits [m]', 0.0, 1.0,
+                      low_exclusive=True),
+        ParameterSpec('task_frame', 'tool0', 'frame that tracks the line', read_only=True),
+    ),
+    'safety_filter': (
+        ParameterSpec('gamma', _FILTER.gamma, 'CBF gain gamma in hdot >= -gamma h [1/s]',
+                      0.0, 1000.0, low_exclusive=True),
+        ParameterSpec('a_max', _FILTER.a_max, 'deceleration a_max in h(d, ddot) [m/s^2]',
+                      0.0, 100.0, low_exclusive=True),
+        ParameterSpec('control_points', _CP_NAMES,
+                      'URDF frames of the control points', read_only=True),
+        ParameterSpec('control_point_radii', _CP_RADII,
+                      'radius of each control-point sphere [m]', 0.0, 2.0, read_only=True),
+        ParameterSpec('obstacle_radius', _FILTER.obstacle_radius,
+                      'radius of the obstacle sphere [m]', 0.0, 2.0),
+        ParameterSpec('safety_margin', _FILTER.safety_margin,
+                      'added to the radii inside the filter only [m]', 0.0, 1.0),
+        ParameterSpec('max_joint_velocity', [float(_FILTER.max_joint_velocity)],
+                      'joint velocity limit, one value or one per joint [rad/s]', 0.0, 20.0,
+                      low_exclusive=True),
+        ParameterSpec('max_joint_acceleration', [float(_FILTER.max_joint_acceleration)],
+                      'joint acceleration limit, one value or one per joint [rad/s^2]',
+                      0.0, 200.0, low_exclusive=True),
+        ParameterSpec('rate', 1.0 / _FILTER.period_s, 'control rate [Hz]', 1.0, 2000.0,
+                      read_only=True),
+        ParameterSpec('obstacle_timeout', 0.25,
+                      'older obstacle estimates bring the robot to a stop [s]', 0.0, 10.0,
+                      low_exclusive=True),
+        ParameterSpec('task_frame', 'tool0', 'frame whose acceleration u_des is',
+                      read_only=True),
+    ),
+    'robot_driver_sim': (
+        ParameterSpec('rate', 125.0, 'joint_states publishing rate [Hz]', 1.0, 2000.0,
+                      read_only=True),
+        ParameterSpec('initial_positions', list(START_POSITIONS),
+                      'joint positions before the first command [rad]', -10.0, 10.0,
+                      read_only=True),
+    ),
+    'bag_player': (
+        ParameterSpec('bag', '', 'rosbag2 folder or .mcap file to play', read_only=True),
+        ParameterSpec('rate_factor', 1.0, 'playback speed factor', 0.0, 100.0,
+                      read_only=True, low_exclusive=True),
+        ParameterSpec('loop', False, 'start again at the end', read_only=True),
+        ParameterSpec('start_offset', 0.0, 'skip this much of the bag [s]', 0.0, 1e6,
+                      read_only=True),
+        ParameterSpec('publish_clock', False, 'publish /clock from the bag time',
+                      read_only=True),
+    ),
+    'bag_recorder': (
+        ParameterSpec('output', '', 'rosbag2 folder to write (must not exist)', read_only=True),
+        ParameterSpec('topics', [''], 'topics to record', read_only=True),
+    ),
+}
+
+SHARED_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec('robot_description', '',
+                  'URDF path; empty for the bundled CR-15iA-like arm', read_only=True),
+    ParameterSpec('delay', 0.1, 'command delay tau: q_cur(t) = q_cmd(t - tau) [s]', 0.0, 2.0,
+                  read_only=True),
+)
+
+#: Which nodes use the shared parameters.
+SHARED_USERS = {'robot_description': ('delay_predictor', 'nominal_trajectory', 'safety_filter',
+                                      'robot_driver_sim'),
+                'delay': ('delay_predictor', 'safety_filter', 'robot_driver_sim')}
+
+
+def specs_for(node: str) -> tuple[ParameterSpec, ...]:
+    """All parameters a node declares: its own and the shared ones it uses."""
+    shared = tuple(s for s in SHARED_PARAMETERS if node in SHARED_USERS[s.name])
+    return PARAMETERS[node] + shared
+
+
+def default_parameters() -> dict[str, dict[str, Any]]:
+    """Every node's parameter values from the code's defaults, node -> name -> value."""
+    return {node: {s.name: s.default for s in specs_for(node)} for node in NODES}
+
+
+def load_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 parameter file and return node -> name -> value, defaults filled in.
+
+    Values under ``/**`` go to every node that declares them. Unknown nodes or parameters
+    and values of the wrong type or out of range raise :class:`BadInputError` naming them.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BadInputError(f'parameter file not found: {path}')
+    try:
+        content = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise BadInputError(f'{path}: not valid YAML ({str(exc).splitlines()[0]})') from exc
+    if not isinstance(content, dict):
+        raise BadInputError(f'{path}: expected node sections, got {type(content).__name__}')
+    values = default_parameters()
+    for section, body in content.items():
+        node = str(section).lstrip('/')
+        params = (body or {}).get('ros__parameters') if isinstance(body, dict) else None
+        if not isinstance(params, dict):
+            raise BadInputError(f'{path}: section {section!r} has no ros__parameters mapping')
+        targets = NODES if node == '**' else (node,)
+        if node != '**' and node not in NODES:
+            raise BadInputError(f'{path}: unknown node {section!r}; nodes are '
+                                f'{", ".join(NODES)}')
+        for name, value in params.items():
+            if name == 'use_sim_time':
+                continue
+            users = [n for n in targets if any(s.name == name for s in specs_for(n))]
+            if not users:
+                where = 'any node' if node == '**' else node
+                raise BadInputError(f'{path}: unknown parameter {name!r} for {where}')
+            for user in users:
+                spec = next(s for s in specs_for(user) if s.name == name)
+                problem = spec.check(value)
+                if problem:
+                    raise BadInputError(f'{path}: {user}: {problem}')
+                values[user][name] = value
+    return values
+
+
+def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = None,
+                      delay_s: float | None = None, use_predictor: bool = True
+                      ) -> ExperimentConfig:
+    """Build the offline experiment's configuration from node parameter values."""
+    sf, task, tracker = (values['safety_filter'], values['nominal_trajectory'],
+                         values['obstacle_tracker'])
+    names, radii = list(sf['control_points']), list(sf['control_point_radii'])
+    if len(names) != len(radii):
+        raise ConfigError(f'control_points ({len(names)}) and control_point_radii '
+                          f'({len(radii)}) must have the same length')
+    if sf['task_frame'] != task['task_frame']:
+        raise ConfigError('safety_filter and nominal_trajectory must use the same task_frame')
+    filter_config = replace(
+        ArmSafetyFilterConfig(), gamma=float(sf['gamma'] if gamma is None else gamma),
+        a_max=float(sf['a_max']), obstacle_radius=float(sf['obstacle_radius']),
+        safety_margin=float(sf['safety_margin']),
+        max_joint_velocity=_joint_values(sf['max_joint_velocity']),
+        max_joint_acceleration=_joint_values(sf['max_joint_acceleration']),
+        period_s=1.0 / float(sf['rate']))
+    return ExperimentConfig(
+        robot_description=str(values['safety_filter']['robot_description']),
+        control_points=tuple(ControlPoint(n, n, np.zeros(3), float(r))
+                             for n, r in zip(names, radii)),
+        task_frame=str(sf['task_frame']),
+        filter=filter_config,
+        task=LineTaskConfig(line_start=np.array(task['line_start'], dtype=float),
+                            line_end=np.array(task['line_end'], dtype=float),
+                            speed=float(task['speed']), kp=float(task['kp']),
+                            kd=float(task['kd']), wait_error_m=float(task['wait_error'])),
+        tracker=ObstacleTrackerConfig(window=int(tracker['window']),
+                                      polyorder=int(tracker['polyorder']),
+                                      period_s=float(tracker['sample_period']),
+                                      stale_timeout_s=float(tracker['stale_timeout']),
+                                      max_speed=float(tracker['max_speed']),
+                                      workspace_radius_m=float(tracker['workspace_radius'])),
+        delay_s=float(values['delay_predictor']['delay'] if delay_s is None else delay_s),
+        use_predictor=use_predictor,
+        predict_acceleration=bool(values['delay_predictor']['predict_acceleration']),
+        obstacle_timeout_s=float(sf['obstacle_timeout']))
+
+
+def _joint_values(values: list[float]) -> float | np.ndarray:
+    return float(values[0]) if len(values) == 1 else np.array(values, dtype=float)

@@ -1,0 +1,65 @@
+# The FANUC-like experiment of the paper's Section VII, as ROS 2 parameters.
+# One section per node; values every node shares under /**. These are the code's defaults
+# (cbf_safety/parameters.py); test/test_parameters.py checks that the two agree.
+#   ros2 launch cbf_safety experiment.launch.py
+#   cbf_safety replay bags/walk_around --params config/experiment.yaml
+/**:
+  ros__parameters:
+    robot_description: ''     # URDF path; '' = the bundled fanuc_cr15ia_like.urdf
+    delay: 0.1                # command delay tau [s] (FANUC's servo configuration assumes 0.1 s)
+
+obstacle_tracker:
+  ros__parameters:
+    input_topics: ['/vicon/box/box']   # vicon_bridge: TransformStamped, world frame, metres
+    window: 13                # Savitzky-Golay window [samples] (0.13 s at 100 Hz)
+    polyorder: 2
+    sample_period: 0.01       # mocap at 100 Hz, as in the paper
+    stale_timeout: 0.2        # [s], longer than the occlusion bursts of the bags
+    max_speed: 3.0            # [m/s]; larger jumps are rejected
+    workspace_radius: 5.0     # [m]
+
+delay_predictor:
+  ros__parameters:
+    predict_acceleration: false
+
+nominal_trajectory:
+  ros__parameters:
+    line_start: [0.8, -0.4, 0.5]   # [m], in front of the robot, flange pointing down
+    line_end: [0.8, 0.4, 0.5]
+    speed: 0.25               # [m/s], a collaborative speed
+    kp: 25.0                  # [1/s^2]
+    kd: 10.0                  # [1/s]
+    wait_error: 0.05          # [m] the reference waits when the flange is held back this far
+    task_frame: tool0
+
+safety_filter:
+  ros__parameters:
+    gamma: 5.0                # [1/s]
+    a_max: 3.0                # [m/s^2]
+    control_points: [upper_arm_mid, elbow, forearm_mid, wrist, flange]
+    control_point_radii: [0.12, 0.12, 0.1, 0.1, 0.08]   # [m]
+    obstacle_radius: 0.05     # [m], the tracked box corner
+    safety_margin: 0.03       # [m], inside the filter only
+    max_joint_velocity: [2.0]        # [rad/s], one value or one per joint
+    max_joint_acceleration: [8.0]    # [rad/s^2]
+    rate: 125.0               # [Hz], Stream Motion's 8 ms cycle
+    obstacle_timeout: 0.25    # [s]
+    task_frame: tool0
+
+robot_driver_sim:
+  ros__parameters:
+    rate: 125.0               # [Hz] of /joint_states
+    initial_positions: [-0.463648, 0.414274, -0.544415, 0.0, -0.612107, 0.463648]  # [rad]
+
+bag_player:
+  ros__parameters:
+    bag: ''
+    rate_factor: 1.0
+    loop: false
+    start_offset: 0.0
+    publish_clock: false
+
+bag_recorder:
+  ros__parameters:
+    output: ''
+    topics: ['']
