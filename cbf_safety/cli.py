@@ -7,7 +7,11 @@ Exit status: 0 on success, 2 on bad input (one clear line on stderr, no tracebac
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+import time
+from pathlib import Path
 from typing import Callable, Sequence
 
 from cbf_safety.core.errors import BadInputError, ConfigError
@@ -21,35 +25,177 @@ class _Parser(argparse.ArgumentParser):
     """Argument parser whose usage errors exit 2 with one line, like every bad input."""
 
     def error(self, message: str) -> None:  # noqa: D102 (argparse API)
-        self.exit(EXIT_BAD_INPUT, f'cbf_safety: error: {message}\n')
+        self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
 
 
-def _not_yet(name: str) -> Callable[[argparse.Namespace], int]:
-    def run(_args: argparse.Namespace) -> int:
-        print(f'cbf_safety {name}: not yet implemented', file=sys.stderr)
-        return EXIT_FAILURE
-    return run
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text}')
+    return value
+
+
+def _nonnegative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f'must be a finite number >= 0, got {text}')
+    return value
+
+
+def default_out(kind: str, name: str) -> Path:
+    """Return a new folder under ./runs/ named for the command, the input and the time."""
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    base = Path('runs') / f'{kind}-{name}-{stamp}'
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f'{base}-{k}'), k + 1
+    return path
+
+
+def _bag_name(bag: Path) -> str:
+    return bag.stem if bag.suffix == '.mcap' else bag.name
+
+
+def _progress_bar(description: str) -> tuple[Callable[[int, int], None], Callable[[], None]]:
+    from tqdm import tqdm
+    bars: list[tqdm] = []  # opened at the first cycle, so a refused input prints no bar
+
+    def update(done: int, total: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, unit='cycle', desc=description, leave=False))
+        bars[0].n = done
+        bars[0].refresh()
+
+    def close() -> None:
+        for bar in bars:
+            bar.close()
+    return update, close
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    print(f"γ = {summary['gamma']:g}: min distance {summary['min_distance_m'] * 1000:.1f} mm, "
+          f"collision samples {summary['collision_samples']}, "
+          f"fallback cycles {summary['fallback_cycles']}, "
+          f"path progress {summary['path_progress']:.2f}, "
+          f"tracking RMSE {summary['tracking_rmse_m'] * 1000:.1f} mm, "
+          f"filter step median {summary['filter_step_us']['median']:.0f} µs")
+    print(f'results in {out}/ (summary.json, result/, barrier.png, trajectory.png)')
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from cbf_safety.experiment_plots import plot_barrier, plot_trajectory
+    from cbf_safety.replay import build_config, run_replay
+    if not args.bag.exists():
+        raise BadInputError(f'bag not found: {args.bag}')
+    config = build_config(args.params, args.gamma, args.delay, not args.no_predictor)
+    out = args.out or default_out('replay', _bag_name(args.bag))
+    if args.realtime:
+        from cbf_safety.live import run_live
+        summary = run_live(args.bag, out, args.params, args.gamma, args.delay,
+                           not args.no_predictor)
+    else:
+        update, close = _progress_bar(f'replay {_bag_name(args.bag)}')
+        try:
+            summary, log, _ = run_replay(args.bag, out, config, progress=update)
+        finally:
+            close()
+        runs = [(config.filter.gamma, log)]
+        plot_barrier(runs, out / 'barrier.png', f'Barrier — {_bag_name(args.bag)}')
+        plot_trajectory(runs, (config.task.line_start, config.task.line_end),
+                        out / 'trajectory.png', f'Flange trajectory — {_bag_name(args.bag)}')
+    _print_summary(summary, out)
+    return EXIT_OK
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from cbf_safety.replay import build_config
+    from cbf_safety.sweep import run_sweep
+    if not args.bag.exists():
+        raise BadInputError(f'bag not found: {args.bag}')
+    config = build_config(args.params, None, args.delay, not args.no_predictor)
+    out = args.out or default_out('sweep', _bag_name(args.bag))
+    summaries = run_sweep(args.bag, out, args.gamma, config)
+    print(f"{'gamma':>6} {'min dist mm':>11} {'min h':>8} {'collisions':>10} "
+          f"{'fallbacks':>9} {'progress':>8} {'rmse mm':>7}")
+    for s in summaries:
+        print(f"{s['gamma']:>6g} {s['min_distance_m'] * 1000:>11.1f} {s['min_barrier']:>8.4f} "
+              f"{s['collision_samples']:>10d} {s['fallback_cycles']:>9d} "
+              f"{s['path_progress']:>8.2f} {s['tracking_rmse_m'] * 1000:>7.1f}")
+    print(f'results in {out}/ (summary.csv, barrier.png, trajectory.png, gamma_<G>/)')
+    return EXIT_OK
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from cbf_safety.paper import run_example
+    out = args.out or default_out('paper', args.name)
+    report, path = run_example(args.name, out)
+    for run in report.get('runs', []):
+        print(f"γ = {run['gamma']:g}: min barrier {run['min_barrier']:.4g}, "
+              f"violated {run['violated']}")
+    print(f'wrote {path} and the figures in {out}/')
+    return EXIT_OK
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from cbf_safety.live import run_demo
+    return run_demo(args.out)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from cbf_safety.bench import run_bench
+    report = run_bench(quick=args.quick)
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2) + '\n')
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Build the parser with one sub-command per row of the command table."""
+    from cbf_safety.paper import EXAMPLES
     parser = _Parser(prog='cbf_safety', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
 
-    demo = sub.add_parser('demo', help='run every node over DDS on the bundled bag')
-    demo.set_defaults(run=_not_yet('demo'))
+    demo = sub.add_parser('demo', help='run every node over DDS on the bundled bag, report')
+    demo.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
+    demo.set_defaults(run=_demo)
+
+    def experiment_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
+        p.add_argument('--params', type=Path, help='ROS 2 parameter file '
+                       '(default: the code defaults = config/experiment.yaml)')
+        p.add_argument('--delay', type=_nonnegative, help='command delay tau [s]')
+        p.add_argument('--no-predictor', action='store_true',
+                       help='do not compensate the delay (the ablation)')
+        p.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
 
     replay = sub.add_parser('replay', help='run the pipeline on a recorded bag')
-    replay.set_defaults(run=_not_yet('replay'))
+    experiment_options(replay)
+    replay.add_argument('--gamma', type=_positive, help='CBF gain gamma [1/s]')
+    replay.add_argument('--realtime', action='store_true',
+                        help='go through the ROS nodes over DDS in real time')
+    replay.set_defaults(run=_replay)
 
     sweep = sub.add_parser('sweep', help='one replay per gamma of the same bag')
-    sweep.set_defaults(run=_not_yet('sweep'))
+    experiment_options(sweep)
+    sweep.add_argument('--gamma', type=_positive, nargs='+', required=True,
+                       help='the gamma values [1/s]')
+    sweep.set_defaults(run=_sweep)
 
     paper = sub.add_parser('paper', help="the paper's simulated examples")
-    paper.set_defaults(run=_not_yet('paper'))
+    paper.add_argument('name', choices=sorted(EXAMPLES))
+    paper.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
+    paper.set_defaults(run=_paper)
 
     bench = sub.add_parser('bench', help='the benchmark table')
-    bench.set_defaults(run=_not_yet('bench'))
+    bench.add_argument('--json', type=Path, help='write the rows as JSON here')
+    bench.add_argument('--quick', action='store_true', help='fewer samples (under a minute)')
+    bench.set_defaults(run=_bench)
     return parser
 
 

@@ -94,6 +94,7 @@ class ClosedLoopLog:
     q_cmd: np.ndarray             # (c, n) commands sent at t
     v_cmd: np.ndarray             # (c, n)
     q_actual: np.ndarray          # (c, n) robot position at t, q_cmd(t − τ)
+    v_actual: np.ndarray          # (c, n) robot velocity at t
     barrier: np.ndarray           # (c, k) h per control point (filter's view, margin included)
     distance_actual: np.ndarray   # (c, k) surface distance, actual robot vs recorded obstacle
     status: np.ndarray            # (c,) STATUS_CODES, STALE_CODE for the stale-data stop
@@ -165,7 +166,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     nan3 = np.full((c, 3), np.nan)
     log = ClosedLoopLog(
         t=times, q_cmd=np.zeros((c, n)), v_cmd=np.zeros((c, n)), q_actual=np.zeros((c, n)),
-        barrier=np.full((c, k), np.nan), distance_actual=np.zeros((c, k)),
+        v_actual=np.zeros((c, n)), barrier=np.full((c, k), np.nan),
+        distance_actual=np.zeros((c, k)),
         status=np.zeros(c, dtype=np.int8), solve_us=np.full(c, np.nan), step_us=np.zeros(c),
         flange_cmd=np.zeros((c, 3)), flange_actual=np.zeros((c, 3)),
         reference=np.zeros((c, 3)), u_des=np.zeros((c, 6)),
@@ -219,6 +221,7 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         predictor.record_command(t, command.q, command.v)
         plant.command(t, command.q, command.v)
         log.q_cmd[i], log.v_cmd[i], log.q_actual[i] = command.q, command.v, q_meas
+        log.v_actual[i] = v_meas
 
         log.flange_cmd[i] = robot.snapshot(command.q, command.v).task_position
         actual = robot.snapshot(q_meas, v_meas)

@@ -8,7 +8,9 @@ When the safety filter holds the flange back (an obstacle sits on the line), a p
 time-based reference would run away and keep pulling the flange into the obstacle, a
 deadlock at h ≈ 0 that noise turns into contact. Here the reference *waits*: it advances at
 full speed while the flange is within ``wait_error_m / 2`` of it, slows linearly beyond, and
-stops at ``wait_error_m``, so the task resumes where it stood once the way is free.
+stops at ``wait_error_m``; beyond that it steps back along the line to the flange's place,
+so the PD law stops pulling the flange into what blocks it. The task resumes from there once
+the way is free.
 """
 
 from __future__ import annotations
@@ -122,6 +124,11 @@ class LineTask:
         rate = float(np.clip(2.0 - 2.0 * error / cfg.wait_error_m, 0.0, 1.0))
         if self._last_stamp is not None:
             self.progress_m += rate * cfg.speed * max(stamp_s - self._last_stamp, 0.0)
+        if error > cfg.wait_error_m:
+            # Held back: step the reference back to where the flange is along this leg.
+            behind = float((reference - position) @ direction)
+            leg_start = self.progress_m - self.progress_m % cfg.length_m
+            self.progress_m = max(self.progress_m - max(behind, 0.0), leg_start)
         self._last_stamp = stamp_s
         reference, direction = self.reference()
         ref_velocity = rate * cfg.speed * direction

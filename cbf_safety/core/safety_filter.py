@@ -233,12 +233,21 @@ class SafetyFilterQP:
         self._c[m:] = 0.0
         self._l[:m] = b
         self._l[m:] = -_INF
-        x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
-        violation = self._violation(x, a, b, lower, upper)
-        if solved and violation <= self.settings.feasibility_tol:
-            return self._result(x, FilterStatus.OPTIMAL, a, b, np.zeros(m), iterations, start)
-        reason = 'QP infeasible' if not solved else f'QP answer violates rows by {violation:.2e}'
-        self._main.reset()
+        # A row that no input in the box can meet makes the QP infeasible: caught here in
+        # O(mn) instead of by ProxQP running to its iteration cap.
+        reach = np.maximum(a * lower, a * upper).sum(axis=1)
+        hopeless = np.flatnonzero(reach < b - self.settings.feasibility_tol)
+        if hopeless.size:
+            reason = f'QP infeasible: row {int(hopeless[0])} cannot be met within the limits'
+        else:
+            x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
+            violation = self._violation(x, a, b, lower, upper)
+            if solved and violation <= self.settings.feasibility_tol:
+                return self._result(x, FilterStatus.OPTIMAL, a, b, np.zeros(m), iterations,
+                                    start)
+            reason = ('QP infeasible' if not solved
+                      else f'QP answer violates rows by {violation:.2e}')
+            self._main.reset()
 
         if relaxed_rows is not None:
             a_soft = np.asarray(relaxed_rows[0], dtype=float).reshape(m, n)
