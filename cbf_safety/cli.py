@@ -96,7 +96,10 @@ def _replay(args: argparse.Namespace) -> int:
     config = build_config(args.params, args.gamma, args.delay, not args.no_predictor)
     out = args.out or default_out('replay', _bag_name(args.bag))
     if args.realtime:
-        from cbf_safety.live import run_live
+        try:
+            from cbf_safety.live import run_live
+        except ModuleNotFoundError:
+            return _not_yet('replay --realtime')
         summary = run_live(args.bag, out, args.params, args.gamma, args.delay,
                            not args.no_predictor)
     else:
@@ -142,13 +145,24 @@ def _paper(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _not_yet(command: str) -> int:
+    print(f'cbf_safety {command}: not yet available in this version', file=sys.stderr)
+    return EXIT_FAILURE
+
+
 def _demo(args: argparse.Namespace) -> int:
-    from cbf_safety.live import run_demo
+    try:
+        from cbf_safety.live import run_demo
+    except ModuleNotFoundError:
+        return _not_yet('demo')
     return run_demo(args.out)
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from cbf_safety.bench import run_bench
+    try:
+        from cbf_safety.bench import run_bench
+    except ModuleNotFoundError:
+        return _not_yet('bench')
     report = run_bench(quick=args.quick)
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + '\n')
