@@ -120,7 +120,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       low_exclusive=True),
     ),
     'delay_predictor': (
-        ParameterSpec('predict_acceleration', False,
+        ParameterSpec('predict_acceleration', True,
                       'extrapolate the obstacle with 1/2 a tau^2 too (else constant velocity)'),
     ),
     'nominal_trajectory': (

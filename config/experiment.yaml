@@ -20,7 +20,7 @@ obstacle_tracker:
 
 delay_predictor:
   ros__parameters:
-    predict_acceleration: false
+    predict_acceleration: true   # 1/2 a tau^2 term: measured to keep 1-2 cm more distance
 
 nominal_trajectory:
   ros__parameters:
@@ -39,7 +39,7 @@ safety_filter:
     control_points: [upper_arm_mid, elbow, forearm_mid, wrist, flange]
     control_point_radii: [0.12, 0.12, 0.1, 0.1, 0.08]   # [m]
     obstacle_radius: 0.05     # [m], the tracked box corner
-    safety_margin: 0.03       # [m], inside the filter only
+    safety_margin: 0.05       # [m], inside the filter only
     max_joint_velocity: [2.0]        # [rad/s], one value or one per joint
     max_joint_acceleration: [8.0]    # [rad/s^2]
     rate: 125.0               # [Hz], Stream Motion's 8 ms cycle

@@ -80,7 +80,7 @@ class ArmSafetyFilterConfig:
     gamma: float = 5.0
     a_max: float = 3.0
     obstacle_radius: float = 0.05
-    safety_margin: float = 0.03
+    safety_margin: float = 0.05
     max_joint_velocity: float | np.ndarray = 2.0
     max_joint_acceleration: float | np.ndarray = 8.0
     period_s: float = 0.008

@@ -71,7 +71,7 @@ class ExperimentConfig:
     tracker: ObstacleTrackerConfig = field(default_factory=ObstacleTrackerConfig)
     delay_s: float = 0.1
     use_predictor: bool = True
-    predict_acceleration: bool = False
+    predict_acceleration: bool = True
     obstacle_timeout_s: float = 0.25
 
     def __post_init__(self) -> None:
