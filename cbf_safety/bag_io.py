@@ -358,6 +358,28 @@ class ResultBagWriter:
         data = _TYPESTORE.serialize_cdr(message, conn.msgtype)
         self._writer.write(conn, int(stamp_ns), data)
 
+    def write_raw(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        """Write one message that is already CDR-serialized, untouched.
+
+        For a recorder that receives serialized messages (an rclpy subscription with
+        ``raw=True``): the bytes, encapsulation header included, go into the bag as they
+        came.
+
+        Args:
+            topic: A topic registered with :meth:`add_topic`.
+            stamp_ns: Bag (log) time of the message, ns since the epoch.
+            data: The CDR bytes of one message of the topic's type.
+
+        Raises:
+            BadInputError: The bag is closed or the topic unknown.
+        """
+        self._check_open()
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise BadInputError(
+                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
+        self._writer.write(conn, int(stamp_ns), bytes(data))
+
     def message(self, msgtype: str, **fields: Any) -> Any:
         """Construct a typestore message; omitted fields take ROS defaults (0, '', []).
 

@@ -1,0 +1,234 @@
+"""``bag_player``: replays a rosbag2 bag (or a single ``.mcap``) with the recording's timing.
+
+Stands in for vicon_bridge when the obstacle motion comes from a recording (Section VII-B
+replays "the same recorded VICON data" for every γ). Each message is published at its bag
+(log) time relative to the first played one, divided by ``rate_factor``, after skipping
+``start_offset`` seconds of the bag; ``loop`` starts again at the end, otherwise the node
+exits when the bag is done.
+
+Time: by default every ``std_msgs/Header`` stamp in a message is moved to the current clock,
+``stamp + offset`` with the offset taken when playing starts (and divided like the timing,
+so the relative timing of stamps and arrivals is kept), so the rest of the pipeline runs on
+its ordinary clock. With ``publish_clock`` the stamps are kept and ``/clock`` is published
+from the bag time instead (every 2 ms and with every message), for nodes run with
+``use_sim_time``.
+
+Messages are read and (for re-stamping) deserialized and serialized with rosbags and
+published as CDR bytes on publishers of the matching rclpy type; latched topics (offered
+durability transient local in the bag) are re-published latched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import QosDurability
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+
+from cbf_safety.bag_io import list_topics
+from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, NodeParameters,
+                                     create_node, message_class, ns_to_stamp,
+                                     one_line)
+
+NODE = 'bag_player'
+CLOCK_PERIOD_S = 0.002
+"""Wall-time period of /clock between messages when ``publish_clock`` is set, s."""
+SUBSCRIBER_WAIT_S = 1.0
+"""Longest wait for the played topics' subscribers before the first message, s."""
+
+PLAYBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+"""Played topics: reliable (matches reliable and best-effort readers), keep last 100."""
+
+_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_HEADER = 'std_msgs/msg/Header'
+_TIME = _TYPESTORE.types['builtin_interfaces/msg/Time']
+
+
+def restamp(message: Any, shift: Callable[[int], int]) -> None:
+    """Move every non-zero ``std_msgs/Header`` stamp in a rosbags message, in place."""
+    for item in dataclasses.fields(message):
+        value = getattr(message, item.name)
+        if getattr(value, '__msgtype__', None) == _HEADER:
+            stamp_ns = value.stamp.sec * 1_000_000_000 + value.stamp.nanosec
+            if stamp_ns:
+                sec, nanosec = divmod(shift(stamp_ns), 1_000_000_000)
+                value.stamp = _TIME(sec=sec, nanosec=nanosec)
+        elif dataclasses.is_dataclass(value):
+            restamp(value, shift)
+        elif isinstance(value, list):
+            for element in value:
+                if dataclasses.is_dataclass(element):
+                    restamp(element, shift)
+
+
+class _Topic:
+    """A played topic: its publisher and whether its stamps can be moved."""
+
+    def __init__(self, publisher: Any, msgtype: str, restampable: bool) -> None:
+        self.publisher = publisher
+        self.msgtype = msgtype
+        self.restampable = restampable
+
+
+class BagPlayerNode(Node):
+    """Publishes a bag's messages with their recorded timing, in a playback thread."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE)
+        self.params = NodeParameters(self, NODE)
+        bag = str(self.params['bag'])
+        if not bag:
+            raise ConfigError('bag is empty: name a rosbag2 folder or .mcap file to play')
+        list_topics(bag)  # one BadInputError line for a missing or unreadable bag
+        self.rate_factor = float(self.params['rate_factor'])
+        self.loop = bool(self.params['loop'])
+        self.publish_clock = bool(self.params['publish_clock'])
+        self.offset_ns = round(float(self.params['start_offset']) * 1e9)
+        try:
+            self.reader = Reader(Path(bag))
+            self.reader.open()
+        except Exception as err:  # rosbags raises many types for damaged files
+            raise BadInputError(f'cannot read bag {bag}: {one_line(err)}') from None
+        self.topics: dict[str, _Topic] = {}
+        self.connections = []
+        for conn in self.reader.connections:
+            if conn.topic in self.topics or (self.publish_clock and conn.topic == '/clock'):
+                continue
+            cls = message_class(conn.msgtype)
+            if cls is None:
+                self.get_logger().warn(f'{conn.topic}: message type {conn.msgtype} is not '
+                                       'installed; not played')
+                continue
+            profiles = getattr(conn.ext, 'offered_qos_profiles', None) or []
+            latched = any(q.durability == QosDurability.TRANSIENT_LOCAL for q in profiles)
+            publisher = self.create_publisher(cls, conn.topic,
+                                              LATCHED_QOS if latched else PLAYBACK_QOS)
+            self.topics[conn.topic] = _Topic(publisher, conn.msgtype,
+                                             conn.msgtype in _TYPESTORE.types)
+            self.connections.append(conn)
+        for conn in self.reader.connections:  # every connection of a played topic
+            if conn.topic in self.topics and conn not in self.connections:
+                self.connections.append(conn)
+        if not self.topics:
+            raise BadInputError(f'bag {bag} has no topic that can be played')
+        self.clock_pub = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
+                          if self.publish_clock else None)
+        self.played = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='bag_player', daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f'playing {bag}: {", ".join(sorted(self.topics))} at x{self.rate_factor:g}'
+            + (', publishing /clock' if self.publish_clock else ', re-stamped to now'))
+
+    def destroy_node(self) -> None:
+        """Stop the playback thread and close the bag, then destroy the node."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self.reader.close()
+        super().destroy_node()
+
+    def _run(self) -> None:
+        try:
+            self._wait_for_subscribers()
+            while not self._stop.is_set():
+                count = self._play_once()
+                if not self.loop or count == 0:
+                    break
+            if not self._stop.is_set():
+                self.get_logger().info(f'done: {self.played} messages played')
+        except Exception as err:  # report, then end the node like a finished bag
+            self.get_logger().error(f'playback failed: {one_line(err)}')
+        finally:
+            if not self._stop.is_set():
+                rclpy.try_shutdown(context=self.context)  # ends rclpy.spin in main()
+
+    def _wait_for_subscribers(self) -> None:
+        deadline = time.monotonic() + SUBSCRIBER_WAIT_S
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if all(t.publisher.get_subscription_count() for t in self.topics.values()):
+                return
+            self._stop.wait(0.02)
+
+    def _play_once(self) -> int:
+        start_ns = self.reader.start_time + self.offset_ns
+        wall0 = time.monotonic_ns()
+        ros0 = self.get_clock().now().nanoseconds
+        factor = self.rate_factor
+
+        def shift(stamp_ns: int) -> int:
+            return ros0 + round((stamp_ns - start_ns) / factor)
+
+        count = 0
+        for conn, log_ns, raw in self.reader.messages(connections=self.connections,
+                                                      start=start_ns):
+            due = wall0 + (log_ns - start_ns) / factor
+            if not self._wait_until(due, wall0, start_ns):
+                return count
+            topic = self.topics[conn.topic]
+            data = bytes(raw)
+            if self.clock_pub is not None:
+                self.clock_pub.publish(Clock(clock=ns_to_stamp(log_ns)))
+            elif topic.restampable:
+                message = _TYPESTORE.deserialize_cdr(data, topic.msgtype)
+                restamp(message, shift)
+                data = bytes(_TYPESTORE.serialize_cdr(message, topic.msgtype))
+            topic.publisher.publish(data)
+            count += 1
+            self.played += 1
+        return count
+
+    def _wait_until(self, due_ns: float, wall0: int, start_ns: int) -> bool:
+        """Sleep until ``due_ns`` (monotonic), ticking /clock meanwhile; False when stopped."""
+        while True:
+            left = (due_ns - time.monotonic_ns()) * 1e-9
+            if self._stop.is_set():
+                return False
+            if left <= 0.0:
+                return True
+            if self.clock_pub is None:
+                self._stop.wait(left)
+                continue
+            self._stop.wait(min(left, CLOCK_PERIOD_S))
+            bag_ns = start_ns + round((time.monotonic_ns() - wall0) * self.rate_factor)
+            if time.monotonic_ns() < due_ns:
+                self.clock_pub.publish(Clock(clock=ns_to_stamp(bag_ns)))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Play the bag until it ends (or SIGINT/SIGTERM); exit status 2 on an unusable bag."""
+    rclpy.init(args=args)
+    node = create_node(BagPlayerNode, NODE)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if node.context.ok():
+            raise
+        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

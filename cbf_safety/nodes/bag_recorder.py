@@ -1,0 +1,143 @@
+"""``bag_recorder``: records topics into a rosbag2 MCAP folder, byte for byte.
+
+Every topic of ``topics`` (all discovered topics when the list is empty), and always
+``/robot_description``, is subscribed as soon as a publisher of it is discovered (checked
+every 0.2 s with ``get_topic_names_and_types``), with a raw subscription: the CDR bytes are
+written untouched by :meth:`ResultBagWriter.write_raw`, at the node-clock time they arrived.
+The subscription's QoS follows the publishers': best effort if any publisher is, transient
+local (latched, e.g. ``/robot_description``) if all are, so it matches every publisher and
+receives latched messages; latched topics are recorded as such. The bag goes to ``output``
+(default ``rosbag2_<date>-<time>`` in the working directory), which must not exist or be
+empty, and is flushed and closed when the node ends (SIGINT or SIGTERM): every message the
+recorder received is in the bag.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from functools import partial
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from cbf_safety.bag_io import ResultBagWriter
+from cbf_safety.core.errors import BadInputError
+from cbf_safety.nodes.common import (EXIT_BAD_INPUT, NodeParameters, create_node,
+                                     message_class, one_line)
+
+NODE = 'bag_recorder'
+DISCOVERY_PERIOD_S = 0.2
+ALWAYS_RECORDED = ('/robot_description',)
+NOT_RECORDED_BY_DEFAULT = ('/rosout', '/parameter_events')
+"""Left out when ``topics`` is empty (record everything), as ``ros2 bag record -a`` does."""
+QUEUE_DEPTH = 1000
+"""Subscription queue of volatile topics: room for bursts while the bag is written."""
+
+
+def recording_qos(publishers: list) -> tuple[QoSProfile, bool]:
+    """Return the subscription QoS that matches every publisher, and whether it is latched."""
+    best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                      for p in publishers)
+    latched = bool(publishers) and all(
+        p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
+    depth = max([p.qos_profile.depth for p in publishers] + [1]) if latched else QUEUE_DEPTH
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    ), latched
+
+
+class BagRecorderNode(Node):
+    """Subscribes the listed topics raw and writes what arrives to an MCAP bag."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE)
+        self.params = NodeParameters(self, NODE)
+        output = str(self.params['output']) or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        wanted = [t for t in self.params['topics'] if t]
+        self.record_all = not wanted
+        self.wanted = set(wanted) | set(ALWAYS_RECORDED)
+        self.writer = ResultBagWriter(output)
+        self.received: Counter[str] = Counter()
+        self.written: Counter[str] = Counter()
+        self.subscribed: dict[str, str] = {}
+        self._skipped: set[str] = set()
+        self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+        self._discover()
+        what = 'all topics' if self.record_all else ', '.join(sorted(self.wanted))
+        self.get_logger().info(f'recording {what} to {self.writer.folder}')
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subscribed or topic in self._skipped:
+                continue
+            if self.record_all:
+                if topic in NOT_RECORDED_BY_DEFAULT and topic not in self.wanted:
+                    continue
+            elif topic not in self.wanted:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # only subscribers so far; no QoS to match yet
+            msgtype = types[0]
+            cls = message_class(msgtype)
+            if cls is None or len(types) > 1:
+                self._skipped.add(topic)
+                self.get_logger().warn(f'{topic}: cannot record type(s) {", ".join(types)}')
+                continue
+            qos, latched = recording_qos(publishers)
+            try:
+                self.writer.add_topic(topic, msgtype, latched=latched)
+            except BadInputError as err:
+                self._skipped.add(topic)
+                self.get_logger().warn(f'{topic}: not recorded ({one_line(err)})')
+                continue
+            self.create_subscription(cls, topic, partial(self._on_message, topic), qos,
+                                     raw=True)
+            self.subscribed[topic] = msgtype
+            self.get_logger().info(f'recording {topic} [{msgtype}]'
+                                   + (' (latched)' if latched else ''))
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.received[topic] += 1
+        self.writer.write_raw(topic, self.get_clock().now().nanoseconds, data)
+        self.written[topic] += 1
+
+    def destroy_node(self) -> None:
+        """Close the bag (write its summary and metadata.yaml), then destroy the node."""
+        if not self.writer.closed:
+            self.writer.close()
+            total = sum(self.written.values())
+            self.get_logger().info(
+                f'wrote {total} messages to {self.writer.folder}: ' + ', '.join(
+                    f'{topic} {self.written[topic]}' for topic in sorted(self.subscribed)))
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Record until SIGINT/SIGTERM; exit status 2 when the output cannot be written."""
+    rclpy.init(args=args)
+    node = create_node(BagRecorderNode, NODE)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if node.context.ok():
+            raise
+        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

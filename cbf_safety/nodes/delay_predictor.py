@@ -1,0 +1,143 @@
+"""``delay_predictor``: the robot and the obstacle at the time a command takes effect.
+
+Section VII-B: the robot follows its position command with a fixed delay τ,
+``q_cur(t) = q_cmd(t − τ)``, so a command computed at t acts at t + τ, and the safety filter
+must reason about the robot and the obstacle then. This node wraps the core
+:class:`DelayPredictor` (Smith-predictor form, see its module):
+
+- every ``/joint_command`` sent to the robot is recorded at its header stamp;
+- on each ``/joint_states`` measurement (stamp t) it publishes ``/predicted/joint_states``,
+  the joint state at t + τ, stamped t + τ;
+- on each ``/obstacle/state`` it publishes ``/predicted/obstacle_state``: the estimates
+  extrapolated (constant velocity, or constant acceleration with ``predict_acceleration``)
+  to now + τ, stamped now + τ (the time the prediction refers to).
+
+With ``delay`` = 0 both predictions are the inputs, restamped.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, NodeParameters,
+                                     ObstacleStates, create_node, joint_arrays, joint_state_msg,
+                                     load_robot, now_s, obstacle_state_msg, obstacle_states,
+                                     stamp_to_s)
+
+NODE = 'delay_predictor'
+
+#: Longest obstacle extrapolation beyond the delay, s: as the offline replay, the default
+#: obstacle timeout of the safety filter (older estimates stop the robot anyway).
+EXTRA_HORIZON_S = 0.25
+
+
+class DelayPredictorNode(Node):
+    """Publishes the predicted joint and obstacle states at t + τ (Section VII-B)."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE)
+        self.params = NodeParameters(self, NODE)
+        self.params.on_change(self._apply)
+        robot = load_robot(self.params['robot_description'])
+        self.joint_names = list(robot.joint_names)
+        self.delay = float(self.params['delay'])
+        # Robot prediction (holds the command history) and obstacle extrapolation.
+        self.predictor = DelayPredictor(self._config(), robot.n, max_rate_hz=2000.0)
+        self.obstacle_predictor = DelayPredictor(self._config(), 1)
+        self.joints_pub = self.create_publisher(JointState, '/predicted/joint_states', STATE_QOS)
+        self.obstacle_pub = self.create_publisher(MultiDOFJointTrajectory,
+                                                  '/predicted/obstacle_state', STATE_QOS)
+        self.create_subscription(JointState, '/joint_states', self._on_joint_states, STATE_QOS)
+        self.create_subscription(JointState, '/joint_command', self._on_command, STATE_QOS)
+        self.create_subscription(MultiDOFJointTrajectory, '/obstacle/state', self._on_obstacle,
+                                 STATE_QOS)
+        self.get_logger().info(f'predicting {self.delay:g} s ahead')
+
+    def _config(self) -> DelayPredictorConfig:
+        return DelayPredictorConfig(
+            delay_s=self.delay, use_acceleration=bool(self.params['predict_acceleration']),
+            max_horizon_s=max(0.5, self.delay + EXTRA_HORIZON_S))
+
+    def _apply(self, _values: dict, _changed: set[str]) -> None:
+        # Only predict_acceleration can change: it concerns the (stateless) obstacle
+        # extrapolation, so the robot's command history is kept.
+        self.obstacle_predictor = DelayPredictor(self._config(), 1)
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            q, v = joint_arrays(msg, self.joint_names)
+        except ValueError as err:
+            self.get_logger().warn(f'/joint_command ignored: {err}', throttle_duration_sec=5.0)
+            return
+        stamp = stamp_to_s(msg.header.stamp)
+        try:
+            self.predictor.record_command(stamp, q, v)
+        except ValueError:
+            # A stamp that does not advance: the command source restarted (or sim time
+            # jumped back). The old history says nothing about the new stream.
+            self.get_logger().warn('/joint_command stamps went backwards; history restarted',
+                                   throttle_duration_sec=5.0)
+            self.predictor.reset()
+            self.predictor.record_command(stamp, q, v)
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            q, v = joint_arrays(msg, self.joint_names)
+        except ValueError as err:
+            self.get_logger().warn(f'/joint_states ignored: {err}', throttle_duration_sec=5.0)
+            return
+        stamp = stamp_to_s(msg.header.stamp)
+        q_pred, v_pred = self.predictor.predict_robot(stamp, q, v)
+        self.joints_pub.publish(joint_state_msg(stamp + self.delay, self.joint_names, q_pred,
+                                                v_pred))
+
+    def _on_obstacle(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            states = obstacle_states(msg)
+        except ValueError as err:
+            self.get_logger().warn(f'/obstacle/state ignored: {err}', throttle_duration_sec=5.0)
+            return
+        target = now_s(self) + self.delay
+        if not math.isfinite(target):
+            return
+        if states.names:
+            p, v, a = self.obstacle_predictor.predict_obstacle(
+                states.stamp_s, states.positions, states.velocities, states.accelerations,
+                target)
+        else:
+            p = v = a = np.zeros((0, 3))
+        self.obstacle_pub.publish(obstacle_state_msg(ObstacleStates(target, states.names,
+                                                                    p, v, a)))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    rclpy.init(args=args)
+    node = create_node(DelayPredictorNode, NODE)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if node.context.ok():
+            raise
+        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,375 @@
+"""``safety_filter``: the eq. (18) CBF safety filter at the robot's command rate.
+
+The "CBF-based safety optimization" block of Fig. 11 (Section VII). A timer at ``rate`` (the
+node clock, so ``use_sim_time`` is honoured) runs one cycle of the core
+:class:`ArmSafetyFilter` at time t:
+
+1. inputs, all referring to t + τ, the time a command sent now takes effect (Section VII-B):
+   the newest ``/predicted/joint_states``, ``/predicted/obstacle_state`` (carried from its
+   stamp to t + τ with its velocity and acceleration, a few ms) and ``/nominal/accel``
+   (u_des);
+2. when any of them is older than ``obstacle_timeout`` (its stamp against t + τ), or none
+   has arrived yet, no QP is trusted: :meth:`ArmSafetyFilter.brake` (which holds once
+   stopped); otherwise :meth:`ArmSafetyFilter.step`, the QP with the barrier rows of
+   eq. (17) for every control point and obstacle;
+3. the integrated command goes out on ``/joint_command`` (positions and velocities in URDF
+   order, what FANUC's Remote Motion Interface would stream), h per control point on
+   ``/safety_filter/barrier``.
+
+The command chain starts at the first predicted joint state. ``/diagnostics`` (10 Hz)
+summarises the cycles since the last report: level OK (every QP optimal), WARN (relaxed QP,
+stale data, waiting for data) or ERROR (the stop fallback); key-values ``gamma``, ``min_h``
+(smallest h), ``solve_time_us`` (largest QP solve time), ``active_constraints`` (of the last
+QP), ``fallback`` (the worst of optimal/relaxed/stale/stop), ``rate_hz`` and
+``late_cycles``. ``/safety_filter/markers`` (10 Hz) shows the control-point spheres coloured
+by h, the obstacle now and the predicted obstacle the filter used.
+
+``gamma`` and the other filter parameters not marked read-only can be set while running;
+a value the core refuses is refused with its reason and the old value kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import AccelStamped
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
+                                               ArmSafetyFilterConfig, ObstacleSet)
+from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, WORLD_FRAME, NodeParameters,
+                                     ObstacleStates, create_node, diagnostic_status,
+                                     joint_arrays, joint_state_msg, load_robot, now_s,
+                                     obstacle_states, one_line, per_joint, s_to_stamp,
+                                     stamp_to_s)
+
+NODE = 'safety_filter'
+REPORT_RATE_HZ = 10.0
+"""Rate of /diagnostics and /safety_filter/markers, Hz."""
+
+FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
+"""The fallback key-value, from best to worst."""
+_LEVELS = {'optimal': DiagnosticStatus.OK, 'relaxed': DiagnosticStatus.WARN,
+           'stale': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
+
+H_GREEN_M = 0.3
+"""Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
+
+
+def filter_config(values: dict[str, Any], n_joints: int) -> ArmSafetyFilterConfig:
+    """Build the core filter's configuration from the node's parameter values."""
+    return replace(
+        ArmSafetyFilterConfig(), gamma=float(values['gamma']), a_max=float(values['a_max']),
+        obstacle_radius=float(values['obstacle_radius']),
+        safety_margin=float(values['safety_margin']),
+        max_joint_velocity=per_joint('max_joint_velocity', values['max_joint_velocity'],
+                                     n_joints),
+        max_joint_acceleration=per_joint('max_joint_acceleration',
+                                         values['max_joint_acceleration'], n_joints),
+        period_s=1.0 / float(values['rate']))
+
+
+@dataclass
+class _Report:
+    """What the cycles since the last /diagnostics had."""
+
+    cycles: int = 0
+    worst: str = 'optimal'
+    message: str = ''
+    min_h: float = math.inf
+    solve_us: float = 0.0
+    step_us: float = 0.0
+    late: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    started: float = field(default_factory=time.perf_counter)
+
+
+class SafetyFilterNode(Node):
+    """Runs eq. (18) at ``rate`` on the predicted state; publishes ``/joint_command``."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE)
+        self.params = NodeParameters(self, NODE)
+        values = self.params.values
+        self.robot = load_robot(values['robot_description'], values['control_points'],
+                                values['control_point_radii'], values['task_frame'])
+        self.joint_names = list(self.robot.joint_names)
+        self.point_names = [p.name for p in self.robot.control_points]
+        self.filter = ArmSafetyFilter(self.robot, filter_config(values, self.robot.n),
+                                      np.zeros(self.robot.n))
+        self.params.validator = self._validate
+        self.params.on_change(self._apply)
+        self.delay = float(values['delay'])
+        self.timeout = float(values['obstacle_timeout'])
+        self.period = 1.0 / float(values['rate'])
+        # Carries the predicted obstacle from its stamp to this cycle's t + τ (a few ms):
+        # p + v h + a h²/2, so a constant-velocity prediction (a = 0) stays one.
+        self._carry = DelayPredictor(DelayPredictorConfig(
+            delay_s=0.0, use_acceleration=True, max_horizon_s=self.timeout), 1)
+
+        self.plan: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.obstacles: ObstacleStates | None = None
+        self.nominal: tuple[float, np.ndarray] | None = None
+        self.started = False
+        self.last_command_stamp = -math.inf
+        self.last_command: ArmCommand | None = None
+        self.last_fallback = ''
+        self.used_obstacles: np.ndarray = np.zeros((0, 3))
+        self.used_velocities: np.ndarray = np.zeros((0, 3))
+        self.cycles = 0
+        self._last_cycle_wall: float | None = None
+        self._report = _Report()
+        self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
+
+        self.command_pub = self.create_publisher(JointState, '/joint_command', STATE_QOS)
+        self.barrier_pub = self.create_publisher(Float64MultiArray, '/safety_filter/barrier',
+                                                 STATE_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                     STATE_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, '/safety_filter/markers',
+                                                 STATE_QOS)
+        self.create_subscription(JointState, '/predicted/joint_states', self._on_joint_state,
+                                 STATE_QOS)
+        self.create_subscription(MultiDOFJointTrajectory, '/predicted/obstacle_state',
+                                 self._on_obstacles, STATE_QOS)
+        self.create_subscription(AccelStamped, '/nominal/accel', self._on_nominal, STATE_QOS)
+        self.create_timer(self.period, self._cycle)
+        self.get_logger().info(
+            f'filtering at {1.0 / self.period:g} Hz, gamma {self.filter.config.gamma:g} 1/s, '
+            f'control points {", ".join(self.point_names)}')
+
+    # -- parameters
+
+    def _validate(self, values: dict[str, Any], _changed: set[str]) -> str | None:
+        try:
+            filter_config(values, self.robot.n)
+        except ValueError as err:
+            return one_line(err)
+        return None
+
+    def _apply(self, values: dict[str, Any], changed: set[str]) -> None:
+        self.filter.configure(filter_config(values, self.robot.n))
+        self.timeout = float(values['obstacle_timeout'])
+        self._carry = DelayPredictor(replace(self._carry.config,
+                                             max_horizon_s=self.timeout), 1)
+        self.get_logger().info('set ' + ', '.join(f'{name} = {values[name]}'
+                                                  for name in sorted(changed)))
+
+    # -- inputs
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            q, v = joint_arrays(msg, self.joint_names)
+        except ValueError as err:
+            self.get_logger().warn(f'/predicted/joint_states ignored: {err}',
+                                   throttle_duration_sec=5.0)
+            return
+        self.plan = (stamp_to_s(msg.header.stamp), q, v)
+        if not self.started:
+            self.filter.reset(q, v)
+            self.started = True
+            self.get_logger().info('command chain started at the first predicted joint state')
+
+    def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            self.obstacles = obstacle_states(msg)
+        except ValueError as err:
+            self.get_logger().warn(f'/predicted/obstacle_state ignored: {err}',
+                                   throttle_duration_sec=5.0)
+
+    def _on_nominal(self, msg: AccelStamped) -> None:
+        a = msg.accel
+        u = np.array([a.linear.x, a.linear.y, a.linear.z,
+                      a.angular.x, a.angular.y, a.angular.z], dtype=float)
+        if np.all(np.isfinite(u)):
+            self.nominal = (stamp_to_s(msg.header.stamp), u)
+
+    # -- the control cycle
+
+    def _stale(self, target: float) -> str | None:
+        """Why the inputs cannot be trusted at t + τ = ``target``, or None."""
+        assert self.plan is not None
+        if target - self.plan[0] > self.timeout:
+            return f'joint state {target - self.plan[0]:.3f} s old'
+        if self.nominal is None:
+            return 'no nominal acceleration yet'
+        if target - self.nominal[0] > self.timeout:
+            return f'nominal acceleration {target - self.nominal[0]:.3f} s old'
+        if self.obstacles is None:
+            return 'no obstacle estimate yet'
+        if not self.obstacles.names:
+            return 'no obstacle tracked'
+        if target - self.obstacles.stamp_s > self.timeout:
+            return f'obstacle estimate {target - self.obstacles.stamp_s:.3f} s old'
+        return None
+
+    def _cycle(self) -> None:
+        wall = time.perf_counter()
+        if self._last_cycle_wall is not None and wall - self._last_cycle_wall > 1.5 * self.period:
+            self._report.late += 1
+        self._last_cycle_wall = wall
+        now = now_s(self)
+        if not self.started or self.plan is None:
+            self.cycles += 1
+            self._note('stale', 'waiting for /predicted/joint_states', None)
+            self.get_logger().info('waiting for /predicted/joint_states',
+                                   throttle_duration_sec=5.0)
+            self._maybe_report(now)
+            return
+        if now <= self.last_command_stamp:
+            return  # the clock has not advanced (sim time paused)
+        target = now + self.delay
+        reason = self._stale(target)
+        if reason is not None:
+            command = self.filter.brake()
+            fallback = 'stale'
+            self.used_obstacles = np.zeros((0, 3))
+            self.used_velocities = np.zeros((0, 3))
+        else:
+            obstacles = self.obstacles
+            assert obstacles is not None and self.nominal is not None
+            p, v, a = self._carry.predict_obstacle(
+                obstacles.stamp_s, obstacles.positions, obstacles.velocities,
+                obstacles.accelerations, target)
+            self.used_obstacles, self.used_velocities = p, v
+            command = self.filter.step(self.plan[1], self.plan[2], ObstacleSet(p, v, a),
+                                       self.nominal[1])
+            fallback = command.result.status.value
+            reason = command.result.reason or ''
+        self.last_command_stamp = now
+        self.last_command = command
+        self.cycles += 1
+        self.command_pub.publish(joint_state_msg(now, self.joint_names, command.q, command.v))
+        barrier = Float64MultiArray()
+        barrier.layout.dim = [MultiArrayDimension(label=','.join(self.point_names),
+                                                  size=len(self.point_names),
+                                                  stride=len(self.point_names))]
+        barrier.data = [float(h) for h in command.barrier]
+        self.barrier_pub.publish(barrier)
+        if fallback != 'optimal':
+            self.get_logger().warn(f'{fallback}: {reason}', throttle_duration_sec=1.0)
+        elif self.last_fallback not in ('', 'optimal'):
+            self.get_logger().info('back to optimal QP solutions', throttle_duration_sec=1.0)
+        self.last_fallback = fallback
+        self._note(fallback, reason, command)
+        self._maybe_report(now)
+
+    # -- reporting
+
+    def _note(self, fallback: str, reason: str, command: ArmCommand | None) -> None:
+        report = self._report
+        report.cycles += 1
+        report.counts[fallback] = report.counts.get(fallback, 0) + 1
+        if FALLBACKS.index(fallback) >= FALLBACKS.index(report.worst):
+            report.worst, report.message = fallback, reason
+        if command is not None:
+            finite = command.barrier[np.isfinite(command.barrier)]
+            if finite.size:
+                report.min_h = min(report.min_h, float(finite.min()))
+            report.solve_us = max(report.solve_us, command.result.solve_time_s * 1e6)
+            report.step_us = max(report.step_us, command.step_time_s * 1e6)
+
+    def _maybe_report(self, now: float) -> None:
+        if self.cycles % self._report_every:
+            return
+        report, self._report = self._report, _Report()
+        elapsed = time.perf_counter() - report.started
+        command = self.last_command
+        values: dict[str, Any] = {
+            'gamma': float(self.filter.config.gamma),
+            'min_h': report.min_h if math.isfinite(report.min_h) else 'nan',
+            'solve_time_us': report.solve_us,
+            'step_time_us': report.step_us,
+            'active_constraints': (int(command.result.active_rows.size)
+                                   if command is not None else 0),
+            'fallback': report.worst,
+            'rate_hz': report.cycles / elapsed if elapsed > 0 else 0.0,
+            'late_cycles': report.late,
+            'cycles': self.cycles,
+        }
+        for name in FALLBACKS:
+            values[f'{name}_cycles'] = report.counts.get(name, 0)
+        message = report.worst + (f': {report.message}' if report.message else '')
+        array = DiagnosticArray()
+        array.header.stamp = s_to_stamp(now)
+        array.status = [diagnostic_status(NODE, _LEVELS[report.worst], message, values)]
+        self.diagnostics_pub.publish(array)
+        if command is not None and self.plan is not None:
+            self.markers_pub.publish(self._markers(now, command))
+
+    def _markers(self, now: float, command: ArmCommand) -> MarkerArray:
+        assert self.plan is not None
+        stamp = s_to_stamp(now)
+        lifetime = Duration(seconds=3.0 / REPORT_RATE_HZ).to_msg()
+        snap = self.robot.snapshot(self.plan[1], self.plan[2])
+        markers = MarkerArray()
+
+        def sphere(ns: str, index: int, centre: np.ndarray, radius: float,
+                   color: ColorRGBA) -> Marker:
+            marker = Marker()
+            marker.header.frame_id = WORLD_FRAME
+            marker.header.stamp = stamp
+            marker.ns, marker.id = ns, index
+            marker.type, marker.action = Marker.SPHERE, Marker.ADD
+            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = (
+                float(centre[0]), float(centre[1]), float(centre[2]))
+            marker.pose.orientation.w = 1.0
+            marker.scale.x = marker.scale.y = marker.scale.z = 2.0 * float(radius)
+            marker.color = color
+            marker.lifetime = lifetime
+            return marker
+
+        for i, point in enumerate(self.robot.control_points):
+            h = float(command.barrier[i])
+            if math.isfinite(h):
+                green = float(np.clip(h / H_GREEN_M, 0.0, 1.0))
+                color = ColorRGBA(r=1.0 - green, g=green, b=0.0, a=0.6)
+            else:
+                color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)  # no obstacle in use
+            markers.markers.append(sphere('control_points', i, snap.positions[i],
+                                          point.radius, color))
+        radius = self.filter.config.obstacle_radius
+        for j, (p, v) in enumerate(zip(self.used_obstacles, self.used_velocities)):
+            markers.markers.append(sphere('predicted_obstacle', j, p, radius,
+                                          ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.4)))
+            markers.markers.append(sphere('obstacle', j, p - v * self.delay, radius,
+                                          ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.8)))
+        return markers
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    rclpy.init(args=args)
+    node = create_node(SafetyFilterNode, NODE)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if node.context.ok():
+            raise
+        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
