@@ -325,8 +325,6 @@ def test_configure_new_gamma_changes_the_right_hand_side_and_keeps_the_state(
         replace(CONFIG, gamma=-1.0)
 
 
-@pytest.mark.xfail(strict=True, reason='configure() assigns the new config before checking '
-                   'its joint limits: a refused config is half applied')
 def test_configure_refusing_bad_limits_keeps_the_old_config(robot, q0) -> None:
     """A bad joint limit raises ConfigError and leaves γ and the limits as they were."""
     safety = ArmSafetyFilter(robot, CONFIG, q0)

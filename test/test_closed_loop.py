@@ -111,10 +111,7 @@ def test_far_obstacle_the_robot_tracks_the_line(far_log) -> None:
 @pytest.mark.parametrize('delay_s', [
     0.1,
     0.04,
-    pytest.param(0.104, marks=pytest.mark.xfail(
-        strict=True, reason='DelayLineRobot: 1e-9 s stamp tolerance is below float64 '
-        'resolution at epoch stamps (2.4e-7 s at 1.7e9 s): a delay of exactly 13 periods '
-        'sometimes acts as 14')),
+    0.104,  # exactly 13 periods: at epoch stamps float rounding once made it act as 14
 ])
 def test_actual_position_is_the_command_sent_tau_earlier(delay_s: float) -> None:
     """q_actual(t) = q_cmd(t − τ) (zero-order hold on the 125 Hz command grid), q0 before."""

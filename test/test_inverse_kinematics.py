@@ -53,7 +53,7 @@ def test_reaches_random_reachable_poses(robot) -> None:
         guess = q_true + rng.uniform(-0.2, 0.2, robot.n)
         if min(_smallest_singular_value(robot, q_true),
                _smallest_singular_value(robot, guess)) < 0.05:
-            continue  # near-singular guesses: see the xfail below
+            continue  # near-singular guesses: the test below
         snap = robot.snapshot(q_true, np.zeros(robot.n))
         position, rotation = snap.task_position.copy(), snap.task_rotation.copy()
         q = solve_pose(robot, position, rotation, guess)
@@ -62,9 +62,6 @@ def test_reaches_random_reachable_poses(robot) -> None:
         solved += 1
 
 
-@pytest.mark.xfail(strict=True, reason='solve_pose takes unbounded Gauss-Newton steps: from a '
-                   'guess near the elbow singularity the first step jumps to the joint limits '
-                   'and it never recovers (7 of 1000 random 0.2 rad guesses)')
 def test_reaches_a_pose_from_a_near_singular_guess(robot) -> None:
     """A reachable pose, guess 0.1 rad off but near a singularity (smallest σ of J ≈ 0.005)."""
     q_true = np.array([1.20241884, -1.16547149, 1.18293554, -0.55332713, 0.62791028, 0.7062003])

@@ -147,10 +147,11 @@ class ArmSafetyFilter:
     def configure(self, config: ArmSafetyFilterConfig) -> None:
         """Apply new parameters (e.g. γ changed at run time); the state is kept."""
         n = self.n
+        # Validate everything before changing anything: a refused config leaves the old one.
+        max_velocity = _per_joint('max_joint_velocity', config.max_joint_velocity, n)
+        max_acceleration = _per_joint('max_joint_acceleration', config.max_joint_acceleration, n)
         self.config = config
-        self.max_velocity = _per_joint('max_joint_velocity', config.max_joint_velocity, n)
-        self.max_acceleration = _per_joint('max_joint_acceleration',
-                                           config.max_joint_acceleration, n)
+        self.max_velocity, self.max_acceleration = max_velocity, max_acceleration
         self._weights = np.array([1.0, 1.0, 1.0] + [config.rotation_weight] * 3)
         self._barriers: dict[int, DistanceVelocityBarrier] = {}
 

@@ -34,6 +34,7 @@ def solve_pose(robot: RobotModel, position: ArrayLike, rotation: ArrayLike, q_gu
             break
         jac = snap.task_jacobian
         step = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), error)
+        step *= min(1.0, 0.2 / max(float(np.max(np.abs(step))), 1e-12))  # ≤ 0.2 rad a step
         q = robot.clamp_to_limits(q + step)
     if float(np.linalg.norm(error)) >= 1e-6:
         raise ConfigError(f'the task frame cannot reach {target_p.tolist()} with that '

@@ -142,7 +142,9 @@ class DelayLineRobot:
             ValueError: If the command in effect at ``stamp_s`` was already overwritten in the
                 history (commands came faster than ``max_rate_hz``).
         """
-        effective = float(stamp_s) - self._delay + _STAMP_TOLERANCE_S
+        effective = float(stamp_s) - self._delay
+        # At epoch stamps (~1.7e9 s) a float64 step is 2.4e-7 s: the tolerance must exceed it.
+        effective += max(_STAMP_TOLERANCE_S, 8.0 * math.ulp(effective))
         end = self._head + self._capacity
         start = end - self._count
         k = int(np.searchsorted(self._stamps[start:end], effective, side='right'))
