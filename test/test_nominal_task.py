@@ -115,8 +115,8 @@ def test_reference_waits_while_the_flange_is_held_back_and_resumes() -> None:
 
 
 def test_reference_steps_back_to_a_flange_pushed_back_along_the_line() -> None:
-    """Farther than wait_error behind: the reference steps back to the flange's place on the
-    line, but never past the start of the current leg (on both legs).
+    """Farther than wait_error off: the reference moves to the flange's place on the line,
+    but never past the ends of the current leg (on both legs).
     """
     unit = (END - START) / LENGTH
     task = LineTask(CONFIG, DOWN)
@@ -133,10 +133,15 @@ def test_reference_steps_back_to_a_flange_pushed_back_along_the_line() -> None:
     np.testing.assert_allclose(task.reference()[0], END - 0.05 * unit, atol=1e-12)
     _follow(task, 0.0, END + 0.3 * unit)
     assert task.progress_m == pytest.approx(LENGTH)
-    # Ahead of the reference (pushed forward) it does not jump ahead.
+    # Pushed ahead of the reference: it moves ahead to the flange (waiting there would be a
+    # deadlock: the flange is never "within wait_error" of a reference left behind) ...
     task.progress_m = 0.3
     _follow(task, 0.0, START + 0.5 * unit)
-    assert task.progress_m == 0.3
+    assert task.progress_m == pytest.approx(0.5)
+    # ... but not past the end of the leg.
+    _follow(task, 0.0, END + 0.3 * unit)
+    assert task.progress_m == pytest.approx(LENGTH, abs=1e-6)
+    assert task.progress_m < LENGTH
 
 
 def test_reference_never_runs_backwards_in_time() -> None:

@@ -8,8 +8,9 @@ When the safety filter holds the flange back (an obstacle sits on the line), a p
 time-based reference would run away and keep pulling the flange into the obstacle, a
 deadlock at h ≈ 0 that noise turns into contact. Here the reference *waits*: it advances at
 full speed while the flange is within ``wait_error_m / 2`` of it, slows linearly beyond, and
-stops at ``wait_error_m``; beyond that it steps back along the line to the flange's place,
-so the PD law stops pulling the flange into what blocks it. The task resumes from there once
+stops at ``wait_error_m``; beyond that it moves along the line to the flange's place (back,
+or ahead when the flange was pushed along), so the PD law stops pulling the flange into what
+blocks it. The task resumes from there once
 the way is free.
 """
 
@@ -125,10 +126,12 @@ class LineTask:
         if self._last_stamp is not None:
             self.progress_m += rate * cfg.speed * max(stamp_s - self._last_stamp, 0.0)
         if error > cfg.wait_error_m:
-            # Held back: step the reference back to where the flange is along this leg.
-            behind = float((reference - position) @ direction)
+            # Held back (or pushed ahead): put the reference where the flange is along this
+            # leg, so the PD law stops pulling; never beyond the leg's ends.
+            along = float((position - reference) @ direction)
             leg_start = self.progress_m - self.progress_m % cfg.length_m
-            self.progress_m = max(self.progress_m - max(behind, 0.0), leg_start)
+            leg_end = leg_start + cfg.length_m - 1e-9
+            self.progress_m = float(np.clip(self.progress_m + along, leg_start, leg_end))
         self._last_stamp = stamp_s
         reference, direction = self.reference()
         ref_velocity = rate * cfg.speed * direction

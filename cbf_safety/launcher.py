@@ -1,0 +1,98 @@
+"""Start the cbf_safety nodes as processes, as ``ros2 launch`` would, and stop them all.
+
+Each node runs as its console script (``<prefix>/bin/<node> --ros-args ...``) in its own
+process group and session, with DDS discovery limited to this machine and a chosen
+``ROS_DOMAIN_ID``. :meth:`NodeProcesses.stop_all` sends SIGINT to every group, waits, and
+SIGKILLs whatever is left, so no process outlives the run (use it in a ``finally``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BIN = Path(sys.prefix) / 'bin'
+
+
+def ros_environment(domain: int) -> dict[str, str]:
+    """Return the environment of a child node: localhost discovery on ``domain``."""
+    env = dict(os.environ)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
+               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    if sys.prefix not in prefixes:
+        prefixes.insert(0, sys.prefix)  # the PyPI wheels install their ament index here
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    return env
+
+
+def _signal_group(process: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(process.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class NodeProcesses:
+    """The node processes of one run; call :meth:`stop_all` when done, also on errors."""
+
+    def __init__(self, domain: int, log_folder: Path) -> None:
+        self.domain = domain
+        self.log_folder = Path(log_folder)
+        self.log_folder.mkdir(parents=True, exist_ok=True)
+        self.env = ros_environment(domain)
+        self.processes: dict[str, subprocess.Popen] = {}
+
+    def start(self, node: str, params_file: Path | None = None,
+              overrides: tuple[str, ...] = ()) -> subprocess.Popen:
+        """Start ``node`` with a parameter file and ``name:=value`` overrides (node-scoped)."""
+        args = [str(BIN / node), '--ros-args']
+        if params_file is not None:
+            args += ['--params-file', str(params_file)]
+        for override in overrides:
+            args += ['-p', f'{node}:{override}']
+        with open(self.log_folder / f'{node}.log', 'w') as log:
+            process = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                       stdin=subprocess.DEVNULL, start_new_session=True)
+        self.processes[node] = process
+        return process
+
+    def log(self, node: str) -> str:
+        """Return what the node printed so far."""
+        path = self.log_folder / f'{node}.log'
+        return path.read_text() if path.exists() else ''
+
+    def stop(self, node: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int | None:
+        """Signal one node's group, wait, SIGKILL on timeout; return its exit code."""
+        process = self.processes[node]
+        if process.poll() is None:
+            _signal_group(process, sig)
+            try:
+                process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                _signal_group(process, signal.SIGKILL)
+                process.wait(5.0)
+        _signal_group(process, signal.SIGKILL)  # anything the node left in its group
+        return process.returncode
+
+    def stop_all(self, timeout: float = 10.0) -> dict[str, int | None]:
+        """Stop every node: SIGINT to all groups at once, wait, SIGKILL what is left."""
+        for process in self.processes.values():
+            if process.poll() is None:
+                _signal_group(process, signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        codes: dict[str, int | None] = {}
+        for node, process in self.processes.items():
+            try:
+                process.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(process, signal.SIGKILL)
+                process.wait(5.0)
+            _signal_group(process, signal.SIGKILL)
+            codes[node] = process.returncode
+        return codes

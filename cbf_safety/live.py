@@ -1,0 +1,235 @@
+"""The live system: every node its own process over DDS, a bag played in real time, recorded.
+
+``cbf_safety demo`` and ``cbf_safety replay BAG --realtime`` start the nodes of Fig. 11 as
+``ros2 launch`` would (``robot_driver_sim``, ``obstacle_tracker``, ``delay_predictor``,
+``nominal_trajectory``, ``safety_filter``, ``bag_recorder``), play the bag with
+``bag_player``, stop everything, and compute ``summary.json`` from the recorded bag: the
+same keys, and the same definitions, as the offline replay.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from rosbags.highlevel import AnyReader
+
+from cbf_safety.bag_io import read_obstacle_recording
+from cbf_safety.core.closed_loop import FLANGE_DOWN, ExperimentConfig
+from cbf_safety.core.errors import BadInputError
+from cbf_safety.core.nominal_task import LineTask
+from cbf_safety.launcher import NodeProcesses
+from cbf_safety.parameters import (NODES, default_parameters, experiment_config,
+                                   load_parameter_file)
+
+PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
+            'safety_filter')
+RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/joint_states',
+            '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
+            '/safety_filter/markers', '/diagnostics', '/robot_description')
+FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
+
+
+def bundled_bag(name: str = 'walk_around') -> Path:
+    """Return a bag shipped with the package (share/cbf_safety/bags or the source tree)."""
+    candidates = [Path(__file__).resolve().parents[1] / 'bags' / name]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.insert(0, Path(get_package_share_directory('cbf_safety')) / 'bags' / name)
+    except Exception:  # not installed with colcon: the source tree is enough
+        pass
+    for path in candidates:
+        if (path / 'metadata.yaml').is_file():
+            return path
+    raise BadInputError(f'bundled bag {name!r} not found (looked in '
+                        f'{", ".join(str(c) for c in candidates)})')
+
+
+def _domain() -> int:
+    return 1 + (os.getpid() * 11 + int(time.time())) % 100
+
+
+def _write_parameter_file(path: Path, values: dict[str, dict[str, Any]]) -> None:
+    """Write node sections (no ``/**``) so every value is explicit and wins."""
+    content = {node: {'ros__parameters': params} for node, params in values.items()}
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+
+
+def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
+             delay: float | None, use_predictor: bool, startup_s: float = 4.0
+             ) -> dict[str, Any]:
+    """Run the nodes over DDS on ``bag`` in real time; write OUT/result/ and summary.json."""
+    recording = read_obstacle_recording(bag)  # refuses a bad bag before anything starts
+    values = load_parameter_file(params) if params is not None else default_parameters()
+    if gamma is not None:
+        values['safety_filter']['gamma'] = float(gamma)
+    if delay is not None:
+        for node in ('robot_driver_sim', 'delay_predictor', 'safety_filter'):
+            values[node]['delay'] = float(delay)
+    if not use_predictor:  # the ablation: predict nothing, plan on the measured state
+        values['delay_predictor']['delay'] = 0.0
+        values['safety_filter']['delay'] = 0.0
+    values['obstacle_tracker']['input_topics'] = [recording.topic]
+    out.mkdir(parents=True, exist_ok=True)
+    result = out / 'result'
+    if result.exists():
+        raise BadInputError(f'{result} exists already; choose another --out')
+    values['bag_recorder'].update(output=str(result),
+                                  topics=[recording.topic, *RECORDED])
+    values['bag_player'].update(bag=str(bag))
+    param_file = out / 'parameters.yaml'
+    _write_parameter_file(param_file, {n: values[n] for n in NODES})
+
+    processes = NodeProcesses(_domain(), out / 'logs')
+    try:
+        for node in (*PIPELINE, 'bag_recorder'):
+            processes.start(node, param_file)
+        time.sleep(startup_s)  # discovery and start-up (Pinocchio, the URDF) of every node
+        for node, process in processes.processes.items():
+            if process.poll() is not None:
+                raise RuntimeError(f'{node} exited at start (code {process.returncode}): '
+                                   f'{processes.log(node).strip().splitlines()[-1:]}')
+        player = processes.start('bag_player', param_file)
+        player.wait(timeout=recording.duration_s + 60.0)
+        time.sleep(1.0)  # the last commands reach the recorder
+    finally:
+        processes.stop_all()
+    config = experiment_config(values)
+    summary = summary_from_result_bag(result, config, recording.topic)
+    summary.update({'bag': str(bag), 'delay_s': config.delay_s, 'predictor': use_predictor,
+                    'replay': 'realtime'})
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    return summary
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    array = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
+    if array.size == 0:
+        return {'median': None, 'p99': None, 'max': None}
+    return {'median': float(np.median(array)), 'p99': float(np.percentile(array, 99)),
+            'max': float(array.max())}
+
+
+def _stamp(header: Any) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def summary_from_result_bag(folder: Path, config: ExperimentConfig,
+                            obstacle_topic: str) -> dict[str, Any]:
+    """Compute the summary.json keys from a recorded live run (as the replay defines them).
+
+    Distances use ``/joint_states`` (the robot's actual, delayed position) against the
+    obstacle topic as played; path progress re-runs the line task on the
+    ``/predicted/joint_states`` the nominal node saw. Solve and step times are the maxima of
+    the filter's 10 Hz ``/diagnostics`` windows, which is all a live run reports.
+    """
+    joints, obstacle, predicted, diagnostics = [], [], [], []
+    barriers, commands, estimates = [], [], []
+    with AnyReader([folder]) as reader:
+        for connection, log_ns, raw in reader.messages():
+            topic = connection.topic
+            if topic not in ('/joint_states', obstacle_topic, '/predicted/joint_states',
+                             '/safety_filter/barrier', '/joint_command', '/diagnostics',
+                             '/obstacle/state'):
+                continue
+            msg = reader.deserialize(raw, connection.msgtype)
+            if topic == '/joint_states':
+                joints.append((_stamp(msg.header), np.array(msg.position, dtype=float)))
+            elif topic == obstacle_topic:
+                t = msg.transform.translation
+                obstacle.append((_stamp(msg.header), (t.x, t.y, t.z)))
+            elif topic == '/predicted/joint_states':
+                predicted.append((_stamp(msg.header), np.array(msg.position, dtype=float),
+                                  np.array(msg.velocity, dtype=float)))
+            elif topic == '/safety_filter/barrier':
+                barriers.append((log_ns * 1e-9, np.asarray(msg.data, dtype=float)))
+            elif topic == '/joint_command':
+                commands.append(_stamp(msg.header))
+            elif topic == '/obstacle/state':
+                estimates.append(_stamp(msg.header))
+            else:
+                diagnostics.extend((_stamp(msg.header), {v.key: v.value for v in s.values})
+                                   for s in msg.status if s.name == 'safety_filter')
+    if not joints or not obstacle or not commands or not estimates:
+        raise BadInputError(f'{folder}: the live run recorded no joint states, obstacle, '
+                            f'estimates or commands; see the logs next to it')
+    # The run is the time the bag played: from the first obstacle estimate to the last
+    # sample (before, the filter holds the robot, waiting for obstacle data).
+    start, end = estimates[0], float(obstacle[-1][0])
+    in_run = [kv for t, kv in diagnostics if start < t <= end + 0.1]
+    counts = {name: sum(int(kv.get(f'{name}_cycles', 0)) for kv in in_run)
+              for name in FALLBACKS}
+    solve = [float(kv.get('solve_time_us', 'nan')) for kv in in_run]
+    step = [float(kv.get('step_time_us', 'nan')) for kv in in_run]
+    finite = [h[np.isfinite(h)] for t, h in barriers if start <= t <= end]
+    finite = np.concatenate(finite) if finite else np.zeros(0)
+    barrier_min = float(finite.min()) if finite.size else np.inf
+    robot = config.robot()
+    radii = np.array([p.radius for p in robot.control_points]) + config.filter.obstacle_radius
+    o_t = np.array([t for t, _ in obstacle])
+    o_p = np.array([p for _, p in obstacle])
+    task = LineTask(config.task, FLANGE_DOWN)
+    distances, deviation = [], []
+    zero = np.zeros(robot.n)
+    for t, q in joints:
+        if t < o_t[0] or t > o_t[-1]:
+            continue  # before the bag started or after it ended: no obstacle position
+        snap = robot.snapshot(q, zero)
+        p_obs = np.array([np.interp(t, o_t, o_p[:, i]) for i in range(3)])
+        distances.append(float((np.linalg.norm(snap.positions - p_obs, axis=1) - radii).min()))
+        deviation.append(task.line_distance(snap.task_position))
+    started = [p for p in predicted if start <= p[0] <= end + config.delay_s]
+    for t, q, v in started:
+        snap = robot.snapshot(q, v if v.shape == q.shape else zero)
+        twist = snap.task_jacobian @ (v if v.shape == q.shape else zero)
+        task.update(t, snap.task_position, snap.task_rotation, twist[:3], twist[3:])
+    duration = float(end - start)
+    distances_a = np.asarray(distances) if distances else np.array([np.inf])
+    return {
+        'gamma': float(config.filter.gamma),
+        'duration_s': duration,
+        'cycles': sum(1 for t in commands if start <= t <= end),
+        'min_distance_m': float(distances_a.min()),
+        'min_barrier': float(barrier_min) if np.isfinite(barrier_min) else None,
+        'collision_samples': int(np.count_nonzero(distances_a < 0.0)),
+        'infeasible_cycles': counts['relaxed'] + counts['stop'],
+        'fallback_cycles': counts['relaxed'] + counts['stop'] + counts['stale'],
+        'path_progress': float(min(1.0, task.progress_m / (config.task.speed * duration)))
+        if duration > 0 else 0.0,
+        'tracking_rmse_m': float(np.sqrt(np.mean(np.square(deviation)))) if deviation else 0.0,
+        'qp_solve_us': _stats(solve),
+        'filter_step_us': _stats(step),
+    }
+
+
+def run_demo(out: Path | None) -> int:
+    """``cbf_safety demo``: the bundled walk_around bag through the live nodes, reported."""
+    from cbf_safety.cli import default_out
+    from cbf_safety.experiment_plots import plot_barrier, plot_trajectory
+    from cbf_safety.replay import build_config, run_replay
+    bag = bundled_bag('walk_around')
+    out = out or default_out('demo', bag.name)
+    print(f'cbf_safety demo: starting the nodes over DDS and playing {bag.name} '
+          f'(about {read_obstacle_recording(bag).duration_s:.0f} s in real time)', flush=True)
+    live = run_live(bag, out, None, None, None, True)
+    print('cbf_safety demo: the same bag offline, for comparison', flush=True)
+    offline, log, _ = run_replay(bag, out / 'offline', build_config(None, None, None, True))
+    config = build_config(None, None, None, True)
+    runs = [(config.filter.gamma, log)]
+    plot_barrier(runs, out / 'barrier.png', f'Barrier — {bag.name} (offline replay)')
+    plot_trajectory(runs, (config.task.line_start, config.task.line_end),
+                    out / 'trajectory.png', f'Flange trajectory — {bag.name} (offline replay)')
+    print(f"live   : min distance {live['min_distance_m'] * 1000:.1f} mm, collisions "
+          f"{live['collision_samples']}, path progress {live['path_progress']:.2f}, "
+          f"fallback cycles {live['fallback_cycles']}, {live['cycles']} commands")
+    print(f"offline: min distance {offline['min_distance_m'] * 1000:.1f} mm, collisions "
+          f"{offline['collision_samples']}, path progress {offline['path_progress']:.2f}, "
+          f"fallback cycles {offline['fallback_cycles']}")
+    print(f'results in {out}/ (summary.json, result/, offline/, barrier.png, trajectory.png, '
+          f'logs/)')
+    return 0 if live['collision_samples'] == 0 else 1
