@@ -38,6 +38,7 @@
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-pydocstyle</test_depend>
   <test_depend>python3-daqp-pip</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -28,6 +28,7 @@ TEST_REQUIRES = [
     'flake8',
     'pydocstyle',
     'daqp',
+    'colcon-common-extensions',
 ]
 
 

@@ -28,6 +28,7 @@ TEST_PIP_TO_ROSDEP = {
     'flake8': {'python3-flake8'},
     'pydocstyle': {'python3-pydocstyle'},
     'daqp': {'python3-daqp-pip'},
+    'colcon-common-extensions': {'python3-colcon-common-extensions'},
 }
 
 
