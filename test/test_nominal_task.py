@@ -80,7 +80,7 @@ def test_pd_law_points_toward_the_reference() -> None:
 
 
 def test_reference_waits_while_the_flange_is_held_back_and_resumes() -> None:
-    """Held ≥ wait_error away the progress stops exactly; tracked again it resumes at speed."""
+    """Held ≥ wait_error away the progress stops exactly; tracked again it ramps to speed."""
     task = LineTask(CONFIG, DOWN)
     t = 0.0
     for _ in range(100):  # 0.8 s of normal tracking
@@ -106,12 +106,18 @@ def test_reference_waits_while_the_flange_is_held_back_and_resumes() -> None:
         _follow(task, t, behind)
         t += DT
     assert task.progress_m - before < 1e-6
-    # Free again: it moves on at speed from where it stood.
+    # Free again: it moves on from where it stood, its speed ramping up over ramp_time_s
+    # (rate k·DT/ramp at step k), then at full speed.
     start = task.progress_m
     for _ in range(100):
         _follow(task, t)
         t += DT
-    assert task.progress_m - start == pytest.approx(CONFIG.speed * 100 * DT, rel=1e-9)
+    ramp = CONFIG.speed * DT * DT / CONFIG.ramp_time_s * sum(range(1, 101))
+    assert task.progress_m - start == pytest.approx(ramp, rel=1e-9)
+    for _ in range(100):
+        _follow(task, t)
+        t += DT
+    assert task.rate == 1.0
 
 
 def test_reference_steps_back_to_a_flange_pushed_back_along_the_line() -> None:

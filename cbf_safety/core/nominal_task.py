@@ -11,7 +11,8 @@ full speed while the flange is within ``wait_error_m / 2`` of it, slows linearly
 stops at ``wait_error_m``; beyond that it moves along the line to the flange's place (back,
 or ahead when the flange was pushed along), so the PD law stops pulling the flange into what
 blocks it. The task resumes from there once
-the way is free.
+the way is free, its speed ramping up over ``ramp_time_s`` rather than jumping (also after
+the robot was stopped for stale data).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class LineTaskConfig:
         kp_rotation: orientation gain, 1/s².
         kd_rotation: angular velocity gain, 1/s.
         wait_error_m: tracking error at which the reference stops and waits, m.
+        ramp_time_s: time the reference takes to go from waiting back to full speed, s.
     """
 
     line_start: np.ndarray = field(default_factory=lambda: np.array([0.8, -0.4, 0.5]))
@@ -55,6 +57,7 @@ class LineTaskConfig:
     kp_rotation: float = 25.0
     kd_rotation: float = 10.0
     wait_error_m: float = 0.05
+    ramp_time_s: float = 1.0
 
     def __post_init__(self) -> None:
         start = _vector3('line_start', self.line_start)
@@ -63,7 +66,8 @@ class LineTaskConfig:
             raise ConfigError('line_start and line_end must be at least 1 mm apart')
         object.__setattr__(self, 'line_start', start)
         object.__setattr__(self, 'line_end', end)
-        for name in ('speed', 'kp', 'kd', 'kp_rotation', 'kd_rotation', 'wait_error_m'):
+        for name in ('speed', 'kp', 'kd', 'kp_rotation', 'kd_rotation', 'wait_error_m',
+                     'ramp_time_s'):
             value = float(getattr(self, name))
             if not np.isfinite(value) or value <= 0.0:
                 raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
@@ -88,11 +92,13 @@ class LineTask:
         self.orientation = np.array(orientation, dtype=float).reshape(3, 3)
         self._direction = (config.line_end - config.line_start) / config.length_m
         self.progress_m = 0.0
+        self.rate = 1.0  # fraction of `speed` the reference moves at
         self._last_stamp: float | None = None
 
     def reset(self) -> None:
         """Put the reference back at line_start."""
         self.progress_m = 0.0
+        self.rate = 1.0
         self._last_stamp = None
 
     def reference(self, progress_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -122,9 +128,11 @@ class LineTask:
         position = np.asarray(position, dtype=float)
         reference, direction = self.reference()
         error = float(np.linalg.norm(reference - position))
-        rate = float(np.clip(2.0 - 2.0 * error / cfg.wait_error_m, 0.0, 1.0))
-        if self._last_stamp is not None:
-            self.progress_m += rate * cfg.speed * max(stamp_s - self._last_stamp, 0.0)
+        allowed = float(np.clip(2.0 - 2.0 * error / cfg.wait_error_m, 0.0, 1.0))
+        dt = max(stamp_s - self._last_stamp, 0.0) if self._last_stamp is not None else 0.0
+        rate = min(allowed, self.rate + dt / cfg.ramp_time_s)  # slows at once, speeds up gently
+        self.rate = rate
+        self.progress_m += rate * cfg.speed * dt
         if error > cfg.wait_error_m:
             # Held back (or pushed ahead): put the reference where the flange is along this
             # leg, so the PD law stops pulling; never beyond the leg's ends.
