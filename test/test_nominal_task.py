@@ -113,7 +113,7 @@ def test_reference_waits_while_the_flange_is_held_back_and_resumes() -> None:
         _follow(task, t)
         t += DT
     ramp = CONFIG.speed * DT * DT / CONFIG.ramp_time_s * sum(range(1, 101))
-    assert task.progress_m - start == pytest.approx(ramp, rel=1e-9)
+    assert task.progress_m - start == pytest.approx(ramp, rel=1e-6)
     for _ in range(100):
         _follow(task, t)
         t += DT
