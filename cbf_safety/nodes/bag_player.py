@@ -38,14 +38,16 @@ from rosgraph_msgs.msg import Clock
 from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
 from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, NodeParameters,
-                                     create_node, message_class, ns_to_stamp,
+                                     ShutdownRequest, create_node, message_class, ns_to_stamp,
                                      one_line)
 
 NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
 """Wall-time period of /clock between messages when ``publish_clock`` is set, s."""
-SUBSCRIBER_WAIT_S = 1.0
+SUBSCRIBER_WAIT_S = 3.0
 """Longest wait for the played topics' subscribers before the first message, s."""
+SETTLE_S = 0.5
+"""Wait after every played topic has a subscriber, for the match to complete both ways, s."""
 
 PLAYBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                           reliability=ReliabilityPolicy.RELIABLE,
@@ -158,11 +160,24 @@ class BagPlayerNode(Node):
                 rclpy.try_shutdown(context=self.context)  # ends rclpy.spin in main()
 
     def _wait_for_subscribers(self) -> None:
-        deadline = time.monotonic() + SUBSCRIBER_WAIT_S
-        while time.monotonic() < deadline and not self._stop.is_set():
-            if all(t.publisher.get_subscription_count() for t in self.topics.values()):
+        """Give discovery a moment: wait until every played topic (and /clock) has a subscriber.
+
+        A publisher sees a subscription before the subscription has matched the publisher
+        in turn; messages sent in between are lost, so playing starts ``SETTLE_S`` later.
+        """
+        publishers = {name: t.publisher for name, t in self.topics.items()}
+        if self.clock_pub is not None:
+            publishers['/clock'] = self.clock_pub
+        start = time.monotonic()
+        while time.monotonic() - start < SUBSCRIBER_WAIT_S and not self._stop.is_set():
+            if all(p.get_subscription_count() for p in publishers.values()):
+                self._stop.wait(SETTLE_S)
+                self.get_logger().info(
+                    f'subscribers matched after {time.monotonic() - start:.2f} s')
                 return
             self._stop.wait(0.02)
+        missing = [name for name, p in publishers.items() if not p.get_subscription_count()]
+        self.get_logger().info(f'playing; no subscriber yet on {", ".join(missing)}')
 
     def _play_once(self) -> int:
         start_ns = self.reader.start_time + self.offset_ns
@@ -211,6 +226,7 @@ class BagPlayerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Play the bag until it ends (or SIGINT/SIGTERM); exit status 2 on an unusable bag."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(BagPlayerNode, NODE)
     if node is None:
@@ -221,7 +237,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

@@ -25,7 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.errors import BadInputError
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, NodeParameters, create_node,
+from cbf_safety.nodes.common import (EXIT_BAD_INPUT, NodeParameters, ShutdownRequest, create_node,
                                      message_class, one_line)
 
 NODE = 'bag_recorder'
@@ -120,6 +120,7 @@ class BagRecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Record until SIGINT/SIGTERM; exit status 2 when the output cannot be written."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(BagRecorderNode, NODE)
     if node is None:
@@ -130,7 +131,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

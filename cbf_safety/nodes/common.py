@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import array
 import importlib
+import signal
 import sys
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -407,6 +408,33 @@ def one_line(err: BaseException) -> str:
 
 
 # --------------------------------------------------------------------------- main()
+
+
+class ShutdownRequest:
+    """Notes SIGINT/SIGTERM without interrupting a callback; install before ``rclpy.init``.
+
+    rclpy's own signal handler shuts the context down (``rclpy.spin`` then raises
+    ``ExternalShutdownException`` between callbacks) and calls the handler that was there
+    before it. With Python's default SIGINT handler that is a ``KeyboardInterrupt`` raised
+    wherever the interpreter happens to be, e.g. halfway through writing a bag. The handler
+    installed here only records that a shutdown was asked for, so a callback that raced
+    with the shutdown (its publish finds the context gone) can be told apart from a failure.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    @classmethod
+    def install(cls) -> 'ShutdownRequest':
+        """Install the handler for SIGINT and SIGTERM (main thread, before rclpy.init)."""
+        request = cls()
+
+        def note(_signum: int, _frame: Any) -> None:
+            request.requested = True
+
+        signal.signal(signal.SIGINT, note)
+        signal.signal(signal.SIGTERM, note)
+        return request
 
 
 def create_node(factory: Callable[[], Node], name: str) -> Node | None:

@@ -27,8 +27,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, NodeParameters,
-                                     ObstacleStates, create_node, joint_arrays, joint_state_msg,
+from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, NodeParameters, ObstacleStates,
+                                     ShutdownRequest, create_node, joint_arrays, joint_state_msg,
                                      load_robot, now_s, obstacle_state_msg, obstacle_states,
                                      stamp_to_s)
 
@@ -120,6 +120,7 @@ class DelayPredictorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(DelayPredictorNode, NODE)
     if node is None:
@@ -130,7 +131,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

@@ -23,8 +23,8 @@ from sensor_msgs.msg import JointState
 from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
 from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, WORLD_FRAME, NodeParameters,
-                                     create_node, joint_arrays, load_robot, stamp_to_s,
-                                     validated)
+                                     ShutdownRequest, create_node, joint_arrays, load_robot,
+                                     stamp_to_s, validated)
 
 NODE = 'nominal_trajectory'
 
@@ -88,6 +88,7 @@ class NominalTrajectoryNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(NominalTrajectoryNode, NODE)
     if node is None:
@@ -98,7 +99,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

@@ -31,7 +31,7 @@ from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.nodes.common import (EXIT_BAD_INPUT, MOCAP_QOS, STATE_QOS, WORLD_FRAME,
-                                     NodeParameters, ObstacleStates, create_node,
+                                     NodeParameters, ObstacleStates, ShutdownRequest, create_node,
                                      diagnostic_status, now_s, obstacle_state_msg, stamp_to_s,
                                      validated)
 
@@ -164,6 +164,7 @@ class ObstacleTrackerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(ObstacleTrackerNode, NODE)
     if node is None:
@@ -174,7 +175,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

@@ -24,8 +24,8 @@ from std_msgs.msg import String
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.nodes.common import (EXIT_BAD_INPUT, LATCHED_QOS, STATE_QOS, NodeParameters,
-                                     create_node, joint_arrays, joint_state_msg, load_robot,
-                                     now_s, stamp_to_ns, stamp_to_s, urdf_text)
+                                     ShutdownRequest, create_node, joint_arrays, joint_state_msg,
+                                     load_robot, now_s, stamp_to_ns, stamp_to_s, urdf_text)
 
 NODE = 'robot_driver_sim'
 MAX_COMMAND_RATE_HZ = 2000.0
@@ -81,6 +81,7 @@ class RobotDriverSimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(RobotDriverSimNode, NODE)
     if node is None:
@@ -91,7 +92,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:

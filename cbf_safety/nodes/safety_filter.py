@@ -31,7 +31,6 @@ a value the core refuses is refused with its reason and the old value kept.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -51,9 +50,9 @@ from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
                                                ArmSafetyFilterConfig, ObstacleSet)
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, WORLD_FRAME, NodeParameters,
-                                     ObstacleStates, create_node, diagnostic_status,
-                                     joint_arrays, joint_state_msg, load_robot, now_s,
-                                     obstacle_states, one_line, per_joint, s_to_stamp,
+                                     ObstacleStates, ShutdownRequest, create_node,
+                                     diagnostic_status, joint_arrays, joint_state_msg, load_robot,
+                                     now_s, obstacle_states, one_line, per_joint, s_to_stamp,
                                      stamp_to_s)
 
 NODE = 'safety_filter'
@@ -94,7 +93,7 @@ class _Report:
     step_us: float = 0.0
     late: int = 0
     counts: dict[str, int] = field(default_factory=dict)
-    started: float = field(default_factory=time.perf_counter)
+    started: float | None = None  # node-clock time of the first cycle, s
 
 
 class SafetyFilterNode(Node):
@@ -130,7 +129,7 @@ class SafetyFilterNode(Node):
         self.used_obstacles: np.ndarray = np.zeros((0, 3))
         self.used_velocities: np.ndarray = np.zeros((0, 3))
         self.cycles = 0
-        self._last_cycle_wall: float | None = None
+        self._last_cycle: float | None = None
         self._report = _Report()
         self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
 
@@ -217,11 +216,12 @@ class SafetyFilterNode(Node):
         return None
 
     def _cycle(self) -> None:
-        wall = time.perf_counter()
-        if self._last_cycle_wall is not None and wall - self._last_cycle_wall > 1.5 * self.period:
-            self._report.late += 1
-        self._last_cycle_wall = wall
         now = now_s(self)
+        if self._last_cycle is not None and now - self._last_cycle > 1.5 * self.period:
+            self._report.late += 1
+        self._last_cycle = now
+        if self._report.started is None:
+            self._report.started = now
         if not self.started or self.plan is None:
             self.cycles += 1
             self._note('stale', 'waiting for /predicted/joint_states', None)
@@ -285,8 +285,8 @@ class SafetyFilterNode(Node):
     def _maybe_report(self, now: float) -> None:
         if self.cycles % self._report_every:
             return
-        report, self._report = self._report, _Report()
-        elapsed = time.perf_counter() - report.started
+        report, self._report = self._report, _Report(started=now)
+        elapsed = now - (report.started if report.started is not None else now)
         command = self.last_command
         values: dict[str, Any] = {
             'gamma': float(self.filter.config.gamma),
@@ -352,6 +352,7 @@ class SafetyFilterNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(SafetyFilterNode, NODE)
     if node is None:
@@ -362,7 +363,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        if not shutdown.requested:
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:
