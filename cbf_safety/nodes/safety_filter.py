@@ -21,8 +21,10 @@ summarises the cycles since the last report: level OK (every QP optimal), WARN (
 stale data, waiting for data) or ERROR (the stop fallback); key-values ``gamma``, ``min_h``
 (smallest h), ``solve_time_us`` (largest QP solve time), ``active_constraints`` (of the last
 QP), ``fallback`` (the worst of optimal/relaxed/stale/stop), ``rate_hz`` and
-``late_cycles``. ``/safety_filter/markers`` (10 Hz) shows the control-point spheres coloured
-by h, the obstacle now and the predicted obstacle the filter used.
+``late_cycles`` (cycles more than 1.5 periods after the previous one), both on the node
+clock, and ``step_time_us`` (largest whole filter step). ``/safety_filter/markers`` (10 Hz)
+shows the control-point spheres coloured by h, the obstacle now and the predicted obstacle
+the filter used.
 
 ``gamma`` and the other filter parameters not marked read-only can be set while running;
 a value the core refuses is refused with its reason and the old value kept.
