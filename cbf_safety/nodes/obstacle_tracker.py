@@ -112,7 +112,7 @@ class ObstacleTrackerNode(Node):
                                    throttle_duration_sec=2.0)
             return
         newest = self.tracker.estimate(name, now)
-        if newest is None:  # cannot happen right after an accepted sample
+        if newest is None:  # no estimate yet, or the accepted sample is already stale
             return
         names, positions, velocities, accelerations = [], [], [], []
         for other, estimate in self.tracker.estimates(now).items():
@@ -120,9 +120,8 @@ class ObstacleTrackerNode(Node):
                 continue
             p, v, a = estimate.position, estimate.velocity, estimate.acceleration
             if other != name:
-                p, v, a = self._align.predict_obstacle(estimate.stamp_s, p, v, a,
+                p, v, _ = self._align.predict_obstacle(estimate.stamp_s, p, v, a,
                                                        newest.stamp_s)
-                a = estimate.acceleration
             names.append(other)
             positions.append(p)
             velocities.append(v)
