@@ -1,0 +1,56 @@
+"""The live system (every node a process, over DDS) agrees with the offline replay.
+
+Tolerances: the live pipeline runs on the wall clock, so obstacle samples land at other
+phases of the 8 ms control cycle than offline, DDS adds 1-5 ms per hop, and on a loaded
+2-core machine the filter's cycle rate drops (≈100 Hz instead of 125 Hz measured while other
+tests ran); the predictor absorbs most of it. Measured on the 7 s static_block slice: min
+distance 53.3 mm live vs 51.3 mm offline, path progress 0.132 vs 0.12. The test allows 20 mm
+and 0.1 — a tenth of the control-point radii, far below a collision, but a real disagreement
+(e.g. a command lost or the delay doubled) moves them by more.
+"""
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from cbf_safety.cli import main
+from cbf_safety.live import run_live
+from test_replay import BAGS, write_slice
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
+    """The same 7 s slice (box coming onto the line and sitting there), live and offline."""
+    folder = tmp_path_factory.mktemp('live')
+    bag = write_slice(BAGS / 'static_block', folder / 'slice', 5.0, 12.0)
+    live = run_live(bag, folder / 'live', None, 5.0, None, True)
+    assert main(['replay', str(bag), '--gamma', '5', '--out', str(folder / 'offline')]) == 0
+    offline = json.loads((folder / 'offline' / 'summary.json').read_text())
+    return live, offline, folder
+
+
+def test_live_run_keeps_the_robot_off_the_box(runs: tuple[dict, dict, Path]) -> None:
+    """Live: no collision, commands at roughly the control rate, summary.json written."""
+    live, _, folder = runs
+    assert live['collision_samples'] == 0 and live['min_distance_m'] > 0.0
+    assert live['cycles'] / live['duration_s'] > 60.0  # 125 Hz nominal; > half under load
+    written = json.loads((folder / 'live' / 'summary.json').read_text())
+    assert written['replay'] == 'realtime' and written['gamma'] == 5.0
+
+
+def test_live_and_offline_agree(runs: tuple[dict, dict, Path]) -> None:
+    """Min distance within 20 mm and path progress within 0.1 (see the module docstring)."""
+    live, offline, _ = runs
+    assert abs(live['min_distance_m'] - offline['min_distance_m']) <= 0.020
+    assert abs(live['path_progress'] - offline['path_progress']) <= 0.1
+
+
+def test_no_process_outlives_the_run(runs: tuple[dict, dict, Path]) -> None:
+    """Every node was stopped: none still runs with this run's parameter file."""
+    _, _, folder = runs
+    param_file = folder / 'live' / 'parameters.yaml'
+    assert param_file.is_file()
+    found = subprocess.run(['pgrep', '-f', str(param_file)], capture_output=True, text=True)
+    assert found.stdout.strip() == ''
