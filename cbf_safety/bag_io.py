@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -397,6 +398,24 @@ class ResultBagWriter:
             BadInputError: Unknown type or field name.
         """
         return build_message(msgtype, fields)
+
+    def flush(self) -> None:
+        """Put every message written so far on disk as complete MCAP chunks.
+
+        A recorder calls this about once a second: if it is then killed (SIGKILL, power
+        loss) before :meth:`close`, the file lacks only its summary and metadata.yaml, and
+        ``cbf_safety bag-repair`` recovers every flushed message. (rosbags keeps the pending
+        chunk in memory; closing it early is what its own writer does when a chunk is full.)
+        """
+        self._check_open()
+        storage = getattr(self._writer, 'storage', None)
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is not None and getattr(chunk, 'msgs', None):
+            storage.close_chunk()
+        stream = getattr(storage, 'bio', None)
+        if stream is not None:
+            stream.flush()
+            os.fsync(stream.fileno())
 
     def close(self) -> None:
         """Finish the bag (write the MCAP summary and metadata.yaml); idempotent."""

@@ -1,4 +1,4 @@
-"""The ``cbf_safety`` command line: demo, replay, sweep, paper, bench.
+"""The ``cbf_safety`` command line: demo, replay, sweep, paper, bench, bag-repair.
 
 Exit status: 0 on success, 2 on bad input (one clear line on stderr, no traceback),
 1 otherwise.
@@ -145,6 +145,16 @@ def _paper(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _bag_repair(args: argparse.Namespace) -> int:
+    from cbf_safety.bag_repair import repair_bag
+    out = args.out or args.bag.with_name(_bag_name(args.bag) + '_repaired')
+    report = repair_bag(args.bag, out)
+    topics = ', '.join(f'{topic} {count}' for topic, count in sorted(report.messages.items()))
+    print(f'recovered {report.total} messages ({topics}); data ended: {report.stopped_at}')
+    print(f'wrote {out}/')
+    return EXIT_OK
+
+
 def _not_yet(command: str) -> int:
     print(f'cbf_safety {command}: not yet available in this version', file=sys.stderr)
     return EXIT_FAILURE
@@ -205,6 +215,11 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument('name', choices=sorted(EXAMPLES))
     paper.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
     paper.set_defaults(run=_paper)
+
+    repair = sub.add_parser('bag-repair', help='recover a bag whose recorder was killed')
+    repair.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
+    repair.add_argument('--out', type=Path, help='new bag folder (default: BAG_repaired)')
+    repair.set_defaults(run=_bag_repair)
 
     bench = sub.add_parser('bench', help='the benchmark table')
     bench.add_argument('--json', type=Path, help='write the rows as JSON here')
