@@ -129,6 +129,8 @@ class BagPlayerNode(Node):
         self.clock_pub = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
                           if self.publish_clock else None)
         self.played = 0
+        self.failure = ''
+        self._finished = self.create_guard_condition(self._on_finished)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='bag_player', daemon=True)
         self._thread.start()
@@ -145,19 +147,27 @@ class BagPlayerNode(Node):
         super().destroy_node()
 
     def _run(self) -> None:
+        """Play in the playback thread; hand the end over to the executor's thread."""
         try:
             self._wait_for_subscribers()
             while not self._stop.is_set():
                 count = self._play_once()
                 if not self.loop or count == 0:
                     break
-            if not self._stop.is_set():
-                self.get_logger().info(f'done: {self.played} messages played')
-        except Exception as err:  # report, then end the node like a finished bag
-            self.get_logger().error(f'playback failed: {one_line(err)}')
-        finally:
-            if not self._stop.is_set():
-                rclpy.try_shutdown(context=self.context)  # ends rclpy.spin in main()
+        except Exception as err:
+            if self._stop.is_set() or not self.context.ok():
+                return  # the node is shutting down: a publish raced with it
+            self.failure = one_line(err)
+        if not self._stop.is_set() and self.context.ok():
+            self._finished.trigger()
+
+    def _on_finished(self) -> None:
+        """Run by the executor when playback ended: report and end rclpy.spin in main()."""
+        if self.failure:
+            self.get_logger().error(f'playback failed: {self.failure}')
+        else:
+            self.get_logger().info(f'done: {self.played} messages played')
+        self.context.try_shutdown()
 
     def _wait_for_subscribers(self) -> None:
         """Give discovery a moment: wait until every played topic (and /clock) has a subscriber.
@@ -225,7 +235,10 @@ class BagPlayerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Play the bag until it ends (or SIGINT/SIGTERM); exit status 2 on an unusable bag."""
+    """Play the bag until it ends (or SIGINT/SIGTERM).
+
+    Exit status 0 when done, 2 for a bag that cannot be opened, 1 when playback failed.
+    """
     shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(BagPlayerNode, NODE)
@@ -237,13 +250,13 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if not shutdown.requested:
+        if not shutdown.requested and node.context.ok():
             raise
         # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 1 if node.failure else 0
 
 
 if __name__ == '__main__':
