@@ -69,3 +69,14 @@ def test_integer_given_for_a_float_is_accepted(tmp_path: Path) -> None:
     path = tmp_path / 'params.yaml'
     path.write_text('safety_filter:\n  ros__parameters:\n    gamma: 20\n')
     assert experiment_config(load_parameter_file(path)).filter.gamma == 20.0
+
+
+def test_readme_documents_every_parameter() -> None:
+    """The README's parameter table has a row for every declared parameter."""
+    from cbf_safety.parameters import PARAMETERS, SHARED_PARAMETERS
+    readme = (ROOT / 'README.md').read_text()
+    for node, specs in PARAMETERS.items():
+        for spec in specs:
+            assert f'| `{node}` | `{spec.name}` |' in readme, (node, spec.name)
+    for spec in SHARED_PARAMETERS:
+        assert f'| `{spec.name}` |' in readme, spec.name
