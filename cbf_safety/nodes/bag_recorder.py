@@ -9,7 +9,9 @@ local (latched, e.g. ``/robot_description``) if all are, so it matches every pub
 receives latched messages; latched topics are recorded as such. The bag goes to ``output``
 (default ``rosbag2_<date>-<time>`` in the working directory), which must not exist or be
 empty, and is flushed and closed when the node ends (SIGINT or SIGTERM): every message the
-recorder received is in the bag.
+recorder received is in the bag. Complete chunks also reach the disk every second, so a
+recorder killed outright (SIGKILL) loses at most the last second: ``cbf_safety bag-repair``
+makes the rest a readable bag again.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from cbf_safety.nodes.common import (EXIT_BAD_INPUT, NodeParameters, ShutdownReq
 
 NODE = 'bag_recorder'
 DISCOVERY_PERIOD_S = 0.2
+FLUSH_PERIOD_S = 1.0
+"""Complete chunks reach the disk this often (what a SIGKILL can lose)."""
 ALWAYS_RECORDED = ('/robot_description',)
 NOT_RECORDED_BY_DEFAULT = ('/rosout', '/parameter_events')
 """Left out when ``topics`` is empty (record everything), as ``ros2 bag record -a`` does."""
@@ -67,6 +71,7 @@ class BagRecorderNode(Node):
         self.subscribed: dict[str, str] = {}
         self._skipped: set[str] = set()
         self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+        self.create_timer(FLUSH_PERIOD_S, self._flush)
         self._discover()
         what = 'all topics' if self.record_all else ', '.join(sorted(self.wanted))
         self.get_logger().info(f'recording {what} to {self.writer.folder}')
@@ -101,6 +106,12 @@ class BagRecorderNode(Node):
             self.subscribed[topic] = msgtype
             self.get_logger().info(f'recording {topic} [{msgtype}]'
                                    + (' (latched)' if latched else ''))
+
+    def _flush(self) -> None:
+        # Complete MCAP chunks on disk every second: a SIGKILLed recorder loses at most the
+        # last second, and `cbf_safety bag-repair` recovers the rest.
+        if not self.writer.closed and sum(self.written.values()):
+            self.writer.flush()
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.received[topic] += 1
