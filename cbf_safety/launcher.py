@@ -48,9 +48,13 @@ class NodeProcesses:
         self.env = ros_environment(domain)
         self.processes: dict[str, subprocess.Popen] = {}
 
-    def start(self, node: str, params_file: Path | None = None,
-              overrides: tuple[str, ...] = ()) -> subprocess.Popen:
-        """Start ``node`` with a parameter file and ``name:=value`` overrides (node-scoped)."""
+    def start(self, node: str, *overrides: str, params_file: Path | None = None
+              ) -> subprocess.Popen:
+        """Start ``node`` with a parameter file and ``name:=value`` overrides.
+
+        Overrides go in as ``-p <node>:<name>:=<value>``, a rule scoped to the node: a plain
+        ``-p name:=value`` does not override the parameter file's node section.
+        """
         args = [str(BIN / node), '--ros-args']
         if params_file is not None:
             args += ['--params-file', str(params_file)]
@@ -58,7 +62,8 @@ class NodeProcesses:
             args += ['-p', f'{node}:{override}']
         with open(self.log_folder / f'{node}.log', 'w') as log:
             process = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                       stdin=subprocess.DEVNULL, start_new_session=True)
+                                       stdin=subprocess.DEVNULL, cwd=self.log_folder,
+                                       start_new_session=True)
         self.processes[node] = process
         return process
 

@@ -88,13 +88,13 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     processes = NodeProcesses(_domain(), out / 'logs')
     try:
         for node in (*PIPELINE, 'bag_recorder'):
-            processes.start(node, param_file)
+            processes.start(node, params_file=param_file)
         time.sleep(startup_s)  # discovery and start-up (Pinocchio, the URDF) of every node
         for node, process in processes.processes.items():
             if process.poll() is not None:
                 raise RuntimeError(f'{node} exited at start (code {process.returncode}): '
                                    f'{processes.log(node).strip().splitlines()[-1:]}')
-        player = processes.start('bag_player', param_file)
+        player = processes.start('bag_player', params_file=param_file)
         player.wait(timeout=recording.duration_s + 60.0)
         time.sleep(1.0)  # the last commands reach the recorder
     finally:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -23,6 +22,8 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
+
+from cbf_safety import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.prefix) / 'bin'
@@ -36,87 +37,16 @@ def private_domain() -> int:
     return 1 + (os.getpid() * 7 + next(_DOMAINS) * 13) % 100
 
 
-def ros_environment(domain: int) -> dict[str, str]:
-    """Return the environment of a child node: localhost discovery on ``domain``."""
-    env = dict(os.environ)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
-               AMENT_PREFIX_PATH=sys.prefix, PYTHONUNBUFFERED='1',
-               RCUTILS_COLORIZED_OUTPUT='0')
-    env.pop('ROS_LOCALHOST_ONLY', None)
-    return env
-
-
-class NodeProcesses:
-    """Node processes of one test; :meth:`stop_all` must run in the test's teardown."""
+class NodeProcesses(launcher.NodeProcesses):
+    """The package's launcher with the experiment's parameter file by default."""
 
     def __init__(self, domain: int, folder: Path) -> None:
-        self.domain = domain
+        super().__init__(domain, folder)
         self.folder = Path(folder)
-        self.env = ros_environment(domain)
-        self.processes: dict[str, subprocess.Popen] = {}
 
     def start(self, node: str, *overrides: str, params_file: bool = True) -> subprocess.Popen:
-        """Start ``node`` with the experiment's parameter file and ``name:=value`` overrides.
-
-        Overrides are given as ``-p <node>:<name>:=<value>``: a rule scoped to the node, since
-        a plain ``-p name:=value`` does not override the file's node section.
-        """
-        args = [str(BIN / node), '--ros-args']
-        if params_file:
-            args += ['--params-file', str(CONFIG)]
-        for override in overrides:
-            args += ['-p', f'{node}:{override}']
-        log = open(self.folder / f'{node}.log', 'w')
-        try:
-            process = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                       stdin=subprocess.DEVNULL, cwd=self.folder,
-                                       start_new_session=True)
-        finally:
-            log.close()
-        self.processes[node] = process
-        return process
-
-    def log(self, node: str) -> str:
-        """Return what the node printed so far."""
-        path = self.folder / f'{node}.log'
-        return path.read_text() if path.exists() else ''
-
-    def stop(self, node: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        """Signal the node's process group, wait, SIGKILL on timeout; return the exit code."""
-        process = self.processes[node]
-        if process.poll() is None:
-            _signal_group(process, sig)
-            try:
-                process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                _signal_group(process, signal.SIGKILL)
-                process.wait(5.0)
-        _signal_group(process, signal.SIGKILL)  # anything the node left in its group
-        return process.returncode
-
-    def stop_all(self, timeout: float = 10.0) -> dict[str, int]:
-        """Stop every node: SIGINT to all groups at once, wait, SIGKILL what is left."""
-        for process in self.processes.values():
-            if process.poll() is None:
-                _signal_group(process, signal.SIGINT)
-        deadline = time.monotonic() + timeout
-        codes = {}
-        for node, process in self.processes.items():
-            try:
-                process.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _signal_group(process, signal.SIGKILL)
-                process.wait(5.0)
-            _signal_group(process, signal.SIGKILL)
-            codes[node] = process.returncode
-        return codes
-
-
-def _signal_group(process: subprocess.Popen, sig: int) -> None:
-    try:
-        os.killpg(process.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
+        """Start ``node`` with config/experiment.yaml and node-scoped overrides."""
+        return super().start(node, *overrides, params_file=CONFIG if params_file else None)
 
 
 class RosProbe:

@@ -26,8 +26,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability
@@ -37,10 +35,8 @@ from rosgraph_msgs.msg import Clock
 
 from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
-from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, NodeParameters,
-                                     ShutdownRequest, create_node, message_class, ns_to_stamp,
-                                     one_line)
-
+from cbf_safety.nodes.common import (CLOCK_QOS, LATCHED_QOS, NodeParameters, message_class,
+                                     ns_to_stamp, one_line, spin_node)
 NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
 """Wall-time period of /clock between messages when ``publish_clock`` is set, s."""
@@ -239,24 +235,7 @@ def main(args: list[str] | None = None) -> int:
 
     Exit status 0 when done, 2 for a bag that cannot be opened, 1 when playback failed.
     """
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(BagPlayerNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 1 if node.failure else 0
+    return spin_node(BagPlayerNode, NODE, args)
 
 
 if __name__ == '__main__':

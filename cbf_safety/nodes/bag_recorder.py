@@ -20,16 +20,12 @@ import time
 from collections import Counter
 from functools import partial
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.errors import BadInputError
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, NodeParameters, ShutdownRequest, create_node,
-                                     message_class, one_line)
-
+from cbf_safety.nodes.common import (NodeParameters, message_class, one_line, spin_node)
 NODE = 'bag_recorder'
 DISCOVERY_PERIOD_S = 0.2
 FLUSH_PERIOD_S = 1.0
@@ -131,24 +127,7 @@ class BagRecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Record until SIGINT/SIGTERM; exit status 2 when the output cannot be written."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(BagRecorderNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(BagRecorderNode, NODE, args)
 
 
 if __name__ == '__main__':

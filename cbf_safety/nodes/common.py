@@ -41,6 +41,7 @@ from geometry_msgs.msg import Transform, Twist
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -448,3 +449,29 @@ def create_node(factory: Callable[[], Node], name: str) -> Node | None:
     except (CbfSafetyError, ValueError) as err:
         rclpy.logging.get_logger(name).fatal(one_line(err))
         return None
+
+
+def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int:
+    """Run a node the Jazzy way until SIGINT/SIGTERM and return the process exit status.
+
+    ``rclpy.init``, build the node (a bad parameter at start: one FATAL line, exit 2),
+    ``rclpy.spin``, and always ``destroy_node`` and ``try_shutdown``. A callback cut short by
+    the shutdown it raced with is not an error; a node that sets ``failure`` exits 1.
+    """
+    shutdown = ShutdownRequest.install()
+    rclpy.init(args=args)
+    node = create_node(node_class, name)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if not shutdown.requested and node.context.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 1 if getattr(node, 'failure', False) else 0

@@ -20,18 +20,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, NodeParameters, ObstacleStates,
-                                     ShutdownRequest, create_node, joint_arrays, joint_state_msg,
-                                     load_robot, now_s, obstacle_state_msg, obstacle_states,
-                                     stamp_to_s)
-
+from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, joint_arrays,
+                                     joint_state_msg, load_robot, now_s, obstacle_state_msg,
+                                     obstacle_states, spin_node, stamp_to_s)
 NODE = 'delay_predictor'
 
 #: Longest obstacle extrapolation beyond the delay, s: as the offline replay, the default
@@ -120,24 +116,7 @@ class DelayPredictorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(DelayPredictorNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(DelayPredictorNode, NODE, args)
 
 
 if __name__ == '__main__':

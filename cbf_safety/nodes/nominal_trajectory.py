@@ -14,18 +14,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import AccelStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, WORLD_FRAME, NodeParameters,
-                                     ShutdownRequest, create_node, joint_arrays, load_robot,
-                                     stamp_to_s, validated)
-
+from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME, joint_arrays,
+                                     load_robot, spin_node, stamp_to_s, validated)
 NODE = 'nominal_trajectory'
 
 
@@ -88,24 +84,7 @@ class NominalTrajectoryNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(NominalTrajectoryNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(NominalTrajectoryNode, NODE, args)
 
 
 if __name__ == '__main__':

@@ -20,21 +20,17 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TransformStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, MOCAP_QOS, STATE_QOS, WORLD_FRAME,
-                                     NodeParameters, ObstacleStates, ShutdownRequest, create_node,
-                                     diagnostic_status, now_s, obstacle_state_msg, stamp_to_s,
-                                     validated)
-
+from cbf_safety.nodes.common import (MOCAP_QOS, NodeParameters, ObstacleStates, STATE_QOS,
+                                     WORLD_FRAME, diagnostic_status, now_s, obstacle_state_msg,
+                                     spin_node, stamp_to_s, validated)
 NODE = 'obstacle_tracker'
 DIAGNOSTICS_PERIOD_S = 1.0
 
@@ -163,24 +159,7 @@ class ObstacleTrackerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(ObstacleTrackerNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(ObstacleTrackerNode, NODE, args)
 
 
 if __name__ == '__main__':

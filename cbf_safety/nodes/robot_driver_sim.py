@@ -15,18 +15,15 @@ URDF text on ``/robot_description`` (``std_msgs/String``, latched).
 from __future__ import annotations
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, LATCHED_QOS, STATE_QOS, NodeParameters,
-                                     ShutdownRequest, create_node, joint_arrays, joint_state_msg,
-                                     load_robot, now_s, stamp_to_ns, stamp_to_s, urdf_text)
-
+from cbf_safety.nodes.common import (LATCHED_QOS, NodeParameters, STATE_QOS, joint_arrays,
+                                     joint_state_msg, load_robot, now_s, spin_node, stamp_to_ns,
+                                     stamp_to_s, urdf_text)
 NODE = 'robot_driver_sim'
 MAX_COMMAND_RATE_HZ = 2000.0
 """Fastest command stream the delay line holds (the largest ``rate`` a node accepts)."""
@@ -81,24 +78,7 @@ class RobotDriverSimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(RobotDriverSimNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(RobotDriverSimNode, NODE, args)
 
 
 if __name__ == '__main__':

@@ -37,11 +37,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
@@ -51,12 +49,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
                                                ArmSafetyFilterConfig, ObstacleSet)
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (EXIT_BAD_INPUT, STATE_QOS, WORLD_FRAME, NodeParameters,
-                                     ObstacleStates, ShutdownRequest, create_node,
+from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, WORLD_FRAME,
                                      diagnostic_status, joint_arrays, joint_state_msg, load_robot,
                                      now_s, obstacle_states, one_line, per_joint, s_to_stamp,
-                                     stamp_to_s)
-
+                                     spin_node, stamp_to_s)
 NODE = 'safety_filter'
 REPORT_RATE_HZ = 10.0
 """Rate of /diagnostics and /safety_filter/markers, Hz."""
@@ -354,24 +350,7 @@ class SafetyFilterNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
-    shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    node = create_node(SafetyFilterNode, NODE)
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if not shutdown.requested and node.context.ok():
-            raise
-        # else: a callback was cut short by the shutdown (SIGINT/SIGTERM) it raced with
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(SafetyFilterNode, NODE, args)
 
 
 if __name__ == '__main__':
