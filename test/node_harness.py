@@ -13,7 +13,6 @@ from __future__ import annotations
 import itertools
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -26,7 +25,6 @@ from rclpy.qos import QoSProfile
 from cbf_safety import launcher
 
 ROOT = Path(__file__).resolve().parents[1]
-BIN = Path(sys.prefix) / 'bin'
 CONFIG = ROOT / 'config' / 'experiment.yaml'
 
 _DOMAINS = itertools.count()

@@ -37,6 +37,7 @@ from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
 from cbf_safety.nodes.common import (CLOCK_QOS, LATCHED_QOS, NodeParameters, message_class,
                                      ns_to_stamp, one_line, spin_node)
+
 NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
 """Wall-time period of /clock between messages when ``publish_clock`` is set, s."""

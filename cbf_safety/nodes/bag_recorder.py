@@ -26,6 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.nodes.common import (NodeParameters, message_class, one_line, spin_node)
+
 NODE = 'bag_recorder'
 DISCOVERY_PERIOD_S = 0.2
 FLUSH_PERIOD_S = 1.0

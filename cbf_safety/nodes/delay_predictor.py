@@ -28,6 +28,7 @@ from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, joint_arrays,
                                      joint_state_msg, load_robot, now_s, obstacle_state_msg,
                                      obstacle_states, spin_node, stamp_to_s)
+
 NODE = 'delay_predictor'
 
 #: Longest obstacle extrapolation beyond the delay, s: as the offline replay, the default

@@ -22,6 +22,7 @@ from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
 from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME, joint_arrays,
                                      load_robot, spin_node, stamp_to_s, validated)
+
 NODE = 'nominal_trajectory'
 
 

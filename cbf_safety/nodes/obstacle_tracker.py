@@ -31,6 +31,7 @@ from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerCon
 from cbf_safety.nodes.common import (MOCAP_QOS, NodeParameters, ObstacleStates, STATE_QOS,
                                      WORLD_FRAME, diagnostic_status, now_s, obstacle_state_msg,
                                      spin_node, stamp_to_s, validated)
+
 NODE = 'obstacle_tracker'
 DIAGNOSTICS_PERIOD_S = 1.0
 

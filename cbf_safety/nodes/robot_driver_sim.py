@@ -24,6 +24,7 @@ from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.nodes.common import (LATCHED_QOS, NodeParameters, STATE_QOS, joint_arrays,
                                      joint_state_msg, load_robot, now_s, spin_node, stamp_to_ns,
                                      stamp_to_s, urdf_text)
+
 NODE = 'robot_driver_sim'
 MAX_COMMAND_RATE_HZ = 2000.0
 """Fastest command stream the delay line holds (the largest ``rate`` a node accepts)."""

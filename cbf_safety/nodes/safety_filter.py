@@ -53,6 +53,7 @@ from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, 
                                      diagnostic_status, joint_arrays, joint_state_msg, load_robot,
                                      now_s, obstacle_states, one_line, per_joint, s_to_stamp,
                                      spin_node, stamp_to_s)
+
 NODE = 'safety_filter'
 REPORT_RATE_HZ = 10.0
 """Rate of /diagnostics and /safety_filter/markers, Hz."""
