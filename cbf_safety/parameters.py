@@ -254,41 +254,64 @@ def load_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
     return values
 
 
+def line_task_config(values: dict[str, Any]) -> LineTaskConfig:
+    """Build the line task's configuration from ``nominal_trajectory``'s parameter values."""
+    return LineTaskConfig(line_start=np.array(values['line_start'], dtype=float),
+                          line_end=np.array(values['line_end'], dtype=float),
+                          speed=float(values['speed']), kp=float(values['kp']),
+                          kd=float(values['kd']), wait_error_m=float(values['wait_error']))
+
+
+def tracker_config(values: dict[str, Any]) -> ObstacleTrackerConfig:
+    """Build the tracker's configuration from ``obstacle_tracker``'s parameter values."""
+    return ObstacleTrackerConfig(
+        window=int(values['window']), polyorder=int(values['polyorder']),
+        period_s=float(values['sample_period']),
+        stale_timeout_s=float(values['stale_timeout']), max_speed=float(values['max_speed']),
+        workspace_radius_m=float(values['workspace_radius']))
+
+
+def filter_config(values: dict[str, Any]) -> ArmSafetyFilterConfig:
+    """Build the eq. (18) filter's configuration from ``safety_filter``'s parameter values.
+
+    Joint limits stay as given (one value for all joints, or one per joint); the filter
+    checks their count against the robot.
+    """
+    return replace(
+        ArmSafetyFilterConfig(), gamma=float(values['gamma']), a_max=float(values['a_max']),
+        obstacle_radius=float(values['obstacle_radius']),
+        safety_margin=float(values['safety_margin']),
+        max_joint_velocity=_joint_values(values['max_joint_velocity']),
+        max_joint_acceleration=_joint_values(values['max_joint_acceleration']),
+        period_s=1.0 / float(values['rate']))
+
+
+def control_points(values: dict[str, Any]) -> tuple[ControlPoint, ...]:
+    """Return the control points named by ``safety_filter``'s ``control_points``, radii."""
+    names, radii = list(values['control_points']), list(values['control_point_radii'])
+    if len(names) != len(radii):
+        raise ConfigError(f'control_points ({len(names)}) and control_point_radii '
+                          f'({len(radii)}) must have the same length')
+    return tuple(ControlPoint(n, n, np.zeros(3), float(r)) for n, r in zip(names, radii))
+
+
 def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = None,
                       delay_s: float | None = None, use_predictor: bool = True
                       ) -> ExperimentConfig:
     """Build the offline experiment's configuration from node parameter values."""
-    sf, task, tracker = (values['safety_filter'], values['nominal_trajectory'],
-                         values['obstacle_tracker'])
-    names, radii = list(sf['control_points']), list(sf['control_point_radii'])
-    if len(names) != len(radii):
-        raise ConfigError(f'control_points ({len(names)}) and control_point_radii '
-                          f'({len(radii)}) must have the same length')
+    sf, task = values['safety_filter'], values['nominal_trajectory']
     if sf['task_frame'] != task['task_frame']:
         raise ConfigError('safety_filter and nominal_trajectory must use the same task_frame')
-    filter_config = replace(
-        ArmSafetyFilterConfig(), gamma=float(sf['gamma'] if gamma is None else gamma),
-        a_max=float(sf['a_max']), obstacle_radius=float(sf['obstacle_radius']),
-        safety_margin=float(sf['safety_margin']),
-        max_joint_velocity=_joint_values(sf['max_joint_velocity']),
-        max_joint_acceleration=_joint_values(sf['max_joint_acceleration']),
-        period_s=1.0 / float(sf['rate']))
+    config = filter_config(sf)
+    if gamma is not None:
+        config = replace(config, gamma=float(gamma))
     return ExperimentConfig(
-        robot_description=str(values['safety_filter']['robot_description']),
-        control_points=tuple(ControlPoint(n, n, np.zeros(3), float(r))
-                             for n, r in zip(names, radii)),
+        robot_description=str(sf['robot_description']),
+        control_points=control_points(sf),
         task_frame=str(sf['task_frame']),
-        filter=filter_config,
-        task=LineTaskConfig(line_start=np.array(task['line_start'], dtype=float),
-                            line_end=np.array(task['line_end'], dtype=float),
-                            speed=float(task['speed']), kp=float(task['kp']),
-                            kd=float(task['kd']), wait_error_m=float(task['wait_error'])),
-        tracker=ObstacleTrackerConfig(window=int(tracker['window']),
-                                      polyorder=int(tracker['polyorder']),
-                                      period_s=float(tracker['sample_period']),
-                                      stale_timeout_s=float(tracker['stale_timeout']),
-                                      max_speed=float(tracker['max_speed']),
-                                      workspace_radius_m=float(tracker['workspace_radius'])),
+        filter=config,
+        task=line_task_config(task),
+        tracker=tracker_config(values['obstacle_tracker']),
         delay_s=float(values['delay_predictor']['delay'] if delay_s is None else delay_s),
         use_predictor=use_predictor,
         predict_acceleration=bool(values['delay_predictor']['predict_acceleration']),
