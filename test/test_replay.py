@@ -115,16 +115,17 @@ def test_sweep_writes_one_run_per_gamma_and_the_figures(static_slice: Path,
 
 
 def test_the_predictor_keeps_more_distance_than_the_ablation(tmp_path: Path) -> None:
-    """Where the box crosses the line toward the arm (cross_path, 8-16 s), without the
-    predictor (τ = 0.1 s uncompensated) the robot gets measurably closer than with it."""
-    bag = write_slice(BAGS / 'cross_path', tmp_path / 'cross', 8.0, 16.0)
+    """approach_retreat (the box pushed at the arm at up to 1 m/s): without the predictor
+    (τ = 0.1 s uncompensated) the robot gets measurably closer than with it (measured: 49 mm
+    with, 7 mm without at γ = 5; the full sweep collides without it at γ ≥ 2)."""
+    bag = BAGS / 'approach_retreat'
     distances = {}
     for flag in ([], ['--no-predictor']):
         out = tmp_path / ('ablation' if flag else 'predictor')
         assert main(['replay', str(bag), '--gamma', '5', '--out', str(out), *flag]) == 0
         distances[bool(flag)] = json.loads((out / 'summary.json').read_text())['min_distance_m']
     assert distances[False] > 0.0
-    assert distances[True] < distances[False] - 0.005
+    assert distances[True] < distances[False] - 0.02
 
 
 @pytest.mark.parametrize('make, message', [
