@@ -154,6 +154,11 @@ class ArmSafetyFilter:
         self.max_velocity, self.max_acceleration = max_velocity, max_acceleration
         self._weights = np.array([1.0, 1.0, 1.0] + [config.rotation_weight] * 3)
         self._barriers: dict[int, DistanceVelocityBarrier] = {}
+        # Constants of the hot path (step), derived once per configuration.
+        self._inv_dt = 1.0 / config.period_s
+        self._neg_max_acceleration = -self.max_acceleration
+        self._neg_max_velocity = -self.max_velocity
+        self._diagonal = np.arange(n) * (n + 1)
 
     def _barrier(self, obstacle_count: int) -> DistanceVelocityBarrier:
         """Return the eq. (17) barrier of all pairs for that many obstacles (cached)."""
@@ -177,17 +182,19 @@ class ArmSafetyFilter:
         When q̇ is already beyond q̇_max (the limit was lowered at run time), the box
         collapses to the strongest deceleration the acceleration limit allows.
         """
-        dt = self.config.period_s
-        lower = np.maximum(-self.max_acceleration, (-self.max_velocity - self.v) / dt)
-        upper = np.minimum(self.max_acceleration, (self.max_velocity - self.v) / dt)
+        v, inv_dt = self.v, self._inv_dt
+        lower = np.maximum(self._neg_max_acceleration, (self._neg_max_velocity - v) * inv_dt)
+        upper = np.minimum(self.max_acceleration, (self.max_velocity - v) * inv_dt)
         empty = lower > upper
-        brake = -np.sign(self.v) * self.max_acceleration
-        return np.where(empty, brake, lower), np.where(empty, brake, upper)
+        if empty.any():
+            brake = -np.sign(v) * self.max_acceleration
+            return np.where(empty, brake, lower), np.where(empty, brake, upper)
+        return lower, upper
 
     def brake_acceleration(self) -> np.ndarray:
         """Return the strongest stop within the limits: q̈ = −q̇/Δt clipped to the box."""
         lower, upper = self.acceleration_box()
-        return np.clip(-self.v / self.config.period_s, lower, upper)
+        return np.clip(-self.v * self._inv_dt, lower, upper)
 
     def step(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
              u_des: ArrayLike) -> ArmCommand:
@@ -201,46 +208,50 @@ class ArmSafetyFilter:
         """
         start = time.perf_counter()
         cfg = self.config
-        snap = self.robot.snapshot(np.asarray(plan_q, dtype=float),
-                                   np.asarray(plan_v, dtype=float))
+        snap = self.robot.snapshot(plan_q, plan_v)
+        # Task term of eq. (18): H = JᵀWJ + λI, g = −JᵀW(u_des − J̇q̇) + λ k_d q̇.
         jac = snap.task_jacobian
-        weighted = jac * self._weights[:, None]
+        weighted_t = jac.T * self._weights                     # (JᵀW), (n, 6)
+        hessian = weighted_t @ jac
+        reg = cfg.regularization * max(float(hessian.trace()) / self.n, 1e-6)
+        hessian.flat[self._diagonal] += reg
         residual = np.asarray(u_des, dtype=float) - snap.task_jdot_qdot
-        scale = max(float(np.trace(jac.T @ weighted)) / self.n, 1e-6)
-        reg = cfg.regularization * scale
-        hessian = jac.T @ weighted + reg * self._eye
-        gradient = -(weighted.T @ residual) + reg * cfg.joint_damping * snap.v
+        gradient = (reg * cfg.joint_damping) * snap.v - weighted_t @ residual
 
         k, m = len(self._radii), obstacles.count
         lower, upper = self.acceleration_box()
         if m:
-            # All k·m point/obstacle pairs in one vectorised call, row r = j·k + i.
-            rows = self._barrier(m).rows(
-                np.tile(snap.positions, (m, 1)),
-                np.tile(np.einsum('kin,n->ki', snap.jacobians, snap.v), (m, 1)),
-                np.tile(snap.jacobians, (m, 1, 1)), np.tile(snap.jdot_qdot, (m, 1)),
-                np.repeat(obstacles.positions, k, axis=0),
-                np.repeat(obstacles.velocities, k, axis=0),
-                np.repeat(obstacles.accelerations, k, axis=0))
-            a_all, b_all = rows.constraint(cfg.gamma)
+            # Eq. (17) for all k·m point/obstacle pairs at once, row r = j·k + i.
+            rows = self._barrier(m).pair_rows(
+                snap.positions, snap.jacobians @ snap.v, snap.jacobians, snap.jdot_qdot,
+                np.asarray(obstacles.positions, dtype=float),
+                np.asarray(obstacles.velocities, dtype=float),
+                np.asarray(obstacles.accelerations, dtype=float))
+            a_all = rows.lg
+            b_all = -cfg.gamma * rows.h - rows.lf
             # Relaxed-QP rows: a pair already inside the margin (h < 0) asks for d̈ ≥ 3 a_max,
             # softened: to accelerate away as hard as the limits allow, since its own row
-            # loses its grip near ḋ = 0.
+            # loses its grip near ḋ = 0. (Without such a pair they are the rows themselves.)
             violated = rows.h < 0.0
-            relaxed = (np.where(violated[:, None], rows.escape_lg, a_all),
-                       np.where(violated, ESCAPE_FACTOR * cfg.a_max - rows.escape_lf, b_all))
-            barrier = rows.h.reshape(m, k).min(axis=0)
-            distance = rows.distance.reshape(m, k).min(axis=0) + cfg.safety_margin
+            relaxed = None
+            if violated.any():
+                relaxed = (np.where(violated[:, None], rows.escape_lg, a_all),
+                           np.where(violated, ESCAPE_FACTOR * cfg.a_max - rows.escape_lf, b_all))
+            if m == 1:
+                barrier, distance = rows.h, rows.distance + cfg.safety_margin
+            else:
+                barrier = rows.h.reshape(m, k).min(axis=0)
+                distance = rows.distance.reshape(m, k).min(axis=0) + cfg.safety_margin
         else:
             a_all, b_all = np.zeros((0, self.n)), np.zeros(0)
             relaxed = None
             barrier = np.full(k, np.inf)
             distance = np.full(k, np.inf)
         result = self.qp.solve(hessian, gradient, a_all, b_all, lower, upper,
-                               stop=self.brake_acceleration(), relaxed_rows=relaxed)
+                               stop=self.brake_acceleration, relaxed_rows=relaxed)
         qdd = result.u
         dt = cfg.period_s
-        self.q = self.q + self.v * dt + 0.5 * qdd * dt * dt
+        self.q = self.q + self.v * dt + (0.5 * dt * dt) * qdd
         self.v = self.v + qdd * dt
         return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result, barrier, distance,
                           time.perf_counter() - start)

@@ -260,6 +260,63 @@ class DistanceVelocityBarrier:
         lg = scale[:, None] * d_ddot_gain
         return BarrierRows(h, lg, lf, d, escape_lg=d_ddot_gain, escape_lf=d_ddot_drift)
 
+    def pair_rows(self, positions: np.ndarray, velocities: np.ndarray, jacobians: np.ndarray,
+                  jdot_qdot: np.ndarray, obstacle_positions: np.ndarray,
+                  obstacle_velocities: np.ndarray,
+                  obstacle_accelerations: np.ndarray | None = None) -> BarrierRows:
+        """Return the rows of every pair of k points and N obstacles, row r = j·k + i.
+
+        The same rows as :meth:`rows` on the points tiled N times and the obstacles each
+        repeated k times (``radius_m`` then has one value per row, or one per point, or is a
+        scalar), computed without tiling: the control cycle's fast path. Inputs must be
+        float arrays of the shapes below (not checked, not copied).
+
+        Args:
+            positions: (k, 3) control-point positions p, m.
+            velocities: (k, 3) their velocities ṗ = J q̇, m/s.
+            jacobians: (k, 3, n) translational Jacobians J.
+            jdot_qdot: (k, 3) J̇q̇, m/s².
+            obstacle_positions: (N, 3) obstacle centres, m.
+            obstacle_velocities: (N, 3) m/s.
+            obstacle_accelerations: (N, 3) m/s²; None for zero.
+        """
+        k, count = positions.shape[0], obstacle_positions.shape[0]
+        offset = positions[None] - obstacle_positions[:, None]            # (N, k, 3)
+        w = velocities[None] - obstacle_velocities[:, None]
+        if obstacle_accelerations is None:
+            drift = jdot_qdot[None]
+        else:
+            drift = jdot_qdot[None] - obstacle_accelerations[:, None]
+        rho = np.sqrt(np.add.reduce(offset * offset, axis=2))             # (N, k)
+        close = None
+        if (rho < _MIN_SEPARATION_M).any():  # coincident centres: direction +z (rare)
+            close = rho < _MIN_SEPARATION_M
+            safe_rho = np.where(close, 1.0, rho)
+            normal = np.where(close[..., None], np.array([0.0, 0.0, 1.0]),
+                              offset / safe_rho[..., None])
+        else:
+            safe_rho = rho
+            normal = offset / rho[..., None]
+        radius = self.radius_m
+        if np.ndim(radius) and np.size(radius) == k * count:
+            radius = np.reshape(radius, (count, k))
+        d = rho - radius
+        d_dot = np.add.reduce(normal * w, axis=2)
+        curvature = (np.add.reduce(w * w, axis=2) - d_dot * d_dot) / safe_rho
+        if close is not None:
+            curvature = np.where(close, 0.0, curvature)
+        d_ddot_drift = np.add.reduce(normal * drift, axis=2) + curvature
+        n = jacobians.shape[2]
+        d_ddot_gain = np.matmul(normal[:, :, None, :], jacobians).reshape(count * k, n)
+        # ḋ ≤ 0 (approaching): h = d − ḋ²/(2a_max), scale = −ḋ/a_max; else h = d, scale = 0.
+        closing = np.minimum(d_dot, 0.0)
+        scale = closing * (-1.0 / self.a_max)
+        h = d + 0.5 * closing * scale
+        lf = d_dot + scale * d_ddot_drift
+        lg = scale.reshape(-1, 1) * d_ddot_gain
+        return BarrierRows(h.ravel(), lg, lf.ravel(), d.ravel(), escape_lg=d_ddot_gain,
+                           escape_lf=d_ddot_drift.ravel())
+
 
 @dataclass(frozen=True)
 class EnergyBarrier:

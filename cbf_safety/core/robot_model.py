@@ -11,6 +11,7 @@ Angles in rad, lengths in m, velocities in rad/s, torques in N m, inertias in kg
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,6 +21,8 @@ import numpy as np
 import pinocchio as pin
 
 from cbf_safety.core.errors import BadInputError, ConfigError, ModelLoadError
+
+_WORLD = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 BUNDLED_ROBOTS = ('fanuc_cr15ia_like', 'puma560')
 
@@ -275,7 +278,8 @@ class RobotModel:
 
     def _vector(self, x: np.ndarray, what: str) -> np.ndarray:
         arr = np.asarray(x, dtype=float)
-        if arr.shape != (self.n,) or not np.isfinite(arr).all():
+        # x·x is finite only if every entry is (and |x| < ~1e154): one BLAS call, no warning.
+        if arr.shape != (self.n,) or not math.isfinite(np.dot(arr, arr)):
             raise BadInputError(f'{what} must be {self.n} finite numbers, got shape '
                                 f'{arr.shape}: {x!r}')
         return arr
@@ -304,21 +308,23 @@ class RobotModel:
         pin.forwardKinematics(model, data, q, v, self._zero_acc)
         pin.computeJointJacobians(model, data)
         pin.updateFramePlacements(model, data)
-        world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         snap.q[:] = q
         snap.v[:] = v
+        # One Python-level call per quantity and point: this loop is most of the cost.
+        oMf, world = data.oMf, _WORLD
+        jacobian, acceleration = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
+        positions, jacobians, jdot_qdot = snap.positions, snap.jacobians, snap.jdot_qdot
         for i, fid in enumerate(self._cp_frame_ids):
-            snap.positions[i] = data.oMf[fid].translation
-            snap.jacobians[i] = pin.getFrameJacobian(model, data, fid, world)[:3]
-            snap.jdot_qdot[i] = pin.getFrameClassicalAcceleration(model, data, fid,
-                                                                  world).linear
+            positions[i] = oMf[fid].translation
+            jacobians[i] = jacobian(model, data, fid, world)[:3]
+            jdot_qdot[i] = acceleration(model, data, fid, world).linear
         if self._task_id is not None:
             fid = self._task_id
-            snap.task_position[:] = data.oMf[fid].translation
-            snap.task_rotation[:] = data.oMf[fid].rotation
-            snap.task_jacobian[:] = pin.getFrameJacobian(model, data, fid, world)
-            snap.task_jdot_qdot[:] = pin.getFrameClassicalAcceleration(model, data, fid,
-                                                                       world).vector
+            placement = oMf[fid]
+            snap.task_position[:] = placement.translation
+            snap.task_rotation[:] = placement.rotation
+            snap.task_jacobian[:] = jacobian(model, data, fid, world)
+            snap.task_jdot_qdot[:] = acceleration(model, data, fid, world).vector
         return snap
 
     def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:

@@ -27,8 +27,10 @@ against every row and bound.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import proxsuite
@@ -37,6 +39,9 @@ from numpy.typing import ArrayLike
 from cbf_safety.core.errors import ConfigError
 
 _INF = 1e20  # ProxQP's "no bound"
+
+#: The QP solvers the filter can use (``SafetyFilterSettings.qp_solver``).
+QP_SOLVERS = ('proxqp', 'daqp')
 
 
 class FilterStatus(enum.Enum):
@@ -67,8 +72,12 @@ class SafetyFilterSettings:
     feasibility_tol: float = 1e-7
     slack_weight: float = 1e6
     slack_linear_weight: float = 1e3
+    qp_solver: str = 'proxqp'
 
     def __post_init__(self) -> None:
+        if self.qp_solver not in QP_SOLVERS:
+            raise ConfigError(f'qp_solver must be one of {", ".join(QP_SOLVERS)}, '
+                              f'got {self.qp_solver!r}')
         for name in ('eps_abs', 'feasibility_tol', 'slack_weight', 'slack_linear_weight'):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0.0:
@@ -102,6 +111,11 @@ class FilterResult:
     reason: str = ''
 
 
+_WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+_COLD = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
 class _ProxQP:
     """One persistent dense ProxQP problem with box constraints, warm-started between calls."""
 
@@ -127,32 +141,83 @@ class _ProxQP:
         """
         if not self.initialized:
             return self._cold(h, g, c, lower_c, lower, upper)
-        self.qp.update(H=h, g=g, C=c, l=lower_c, u=self.upper_c, l_box=lower, u_box=upper)
-        self.qp.settings.initial_guess = (
-            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT)
-        x, solved, iterations = self._run()
-        if solved:
-            return x, solved, iterations
+        qp = self.qp
+        qp.update(H=h, g=g, C=c, l=lower_c, u=self.upper_c, l_box=lower, u_box=upper)
+        qp.solve()
+        info = qp.results.info
+        if info.status == _SOLVED:
+            return qp.results.x.copy(), True, int(info.iter_ext)
+        iterations = int(info.iter_ext)
         x, solved, cold_iterations = self._cold(h, g, c, lower_c, lower, upper)
         return x, solved, iterations + cold_iterations
 
     def _cold(self, h: np.ndarray, g: np.ndarray, c: np.ndarray, lower_c: np.ndarray,
               lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, bool, int]:
         # init() also recomputes the preconditioner, which update() keeps from the last init.
-        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-        self.qp.init(H=h, g=g, C=c, l=lower_c, u=self.upper_c, l_box=lower, u_box=upper)
+        # The warm start is switched on only after a solve: ProxQP 0.8 crashes when asked to
+        # warm-start a problem that has no previous result.
+        qp = self.qp
+        qp.settings.initial_guess = _COLD
+        qp.init(H=h, g=g, C=c, l=lower_c, u=self.upper_c, l_box=lower, u_box=upper)
+        qp.solve()
+        qp.settings.initial_guess = _WARM
         self.initialized = True
-        return self._run()
-
-    def _run(self) -> tuple[np.ndarray, bool, int]:
-        self.qp.solve()
-        info = self.qp.results.info
-        solved = info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-        return self.qp.results.x.copy(), solved, int(info.iter_ext)
+        info = qp.results.info
+        return qp.results.x.copy(), info.status == _SOLVED, int(info.iter_ext)
 
     def reset(self) -> None:
         """Forget the warm start (the next call starts cold)."""
         self.initialized = False
+
+
+class _DAQP:
+    """One persistent DAQP workspace (``daqp.Model``), warm-started from the last active set.
+
+    DAQP is a dual active-set solver: its answer is the exact optimum of the active set it
+    stops at, primal feasible to ``primal_tol`` (here ``eps_abs``), and it proves
+    infeasibility instead of running to an iteration cap.
+    """
+
+    def __init__(self, n: int, m: int, settings: SafetyFilterSettings) -> None:
+        import daqp
+        self.n, self.m = n, m
+        self.model = daqp.Model()
+        self.settings = {'primal_tol': settings.eps_abs,
+                         'iter_limit': max(int(settings.max_iter), 10 * (n + m))}
+        # Simple bounds first (DAQP's convention), then the rows A u ≥ b (no upper bound).
+        self.upper_all = np.full(n + m, _DAQP_INF)
+        self.lower_all = np.full(n + m, -_DAQP_INF)
+        self.initialized = False
+
+    def solve(self, h: np.ndarray, g: np.ndarray, c: np.ndarray, lower_c: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, bool, int]:
+        """Solve and return (x, solved, iterations); retried cold unless proven infeasible."""
+        n = self.n
+        self.lower_all[:n] = lower
+        self.upper_all[:n] = upper
+        self.lower_all[n:] = lower_c
+        if self.initialized:
+            self.model.update(H=h, f=g, A=c, bupper=self.upper_all, blower=self.lower_all)
+            x, _, exitflag, info = self.model.solve()
+            if exitflag == 1 or exitflag == _DAQP_INFEASIBLE:
+                return x, exitflag == 1, int(info['iterations'])
+        self.initialized = False
+        exitflag, _ = self.model.setup(h, g, c, self.upper_all, self.lower_all)
+        if exitflag < 0:  # e.g. a row 0·u ≥ b > 0, found infeasible during setup
+            return np.full(n, np.nan), False, 0
+        self.model.settings = self.settings
+        self.initialized = True
+        x, _, exitflag, info = self.model.solve()
+        return x, exitflag == 1, int(info['iterations'])
+
+    def reset(self) -> None:
+        """Forget the warm start (the next call starts cold)."""
+        self.initialized = False
+
+
+_BACKENDS = {'proxqp': _ProxQP, 'daqp': _DAQP}
+_DAQP_INF = 1e30  # DAQP's "no bound"
+_DAQP_INFEASIBLE = -1
 
 
 class SafetyFilterQP:
@@ -174,10 +239,14 @@ class SafetyFilterQP:
     def _allocate(self, m: int) -> None:
         n = self.n
         self.max_rows = m
-        self._main = _ProxQP(n, m, self.settings)
-        self._relaxed = _ProxQP(n + m, m, self.settings)
+        backend = _BACKENDS[self.settings.qp_solver]
+        self._proxqp = backend is _ProxQP
+        self._main = backend(n, m, self.settings)
+        self._relaxed = backend(n + m, m, self.settings)
+        self._rows = m
         self._c = np.zeros((m, n))
         self._l = np.full(m, -_INF)
+        self._margin = np.zeros(m + 2 * n)
         self._h_relaxed = np.zeros((n + m, n + m))
         self._g_relaxed = np.zeros(n + m)
         self._c_relaxed = np.zeros((m, n + m))
@@ -191,7 +260,8 @@ class SafetyFilterQP:
         self._relaxed.reset()
 
     def solve(self, hessian: ArrayLike, gradient: ArrayLike, a: ArrayLike, b: ArrayLike,
-              lower: ArrayLike, upper: ArrayLike, stop: ArrayLike | None = None,
+              lower: ArrayLike, upper: ArrayLike,
+              stop: ArrayLike | Callable[[], ArrayLike] | None = None,
               relaxed_rows: tuple[ArrayLike, ArrayLike] | None = None) -> FilterResult:
         """Filter one command.
 
@@ -202,7 +272,8 @@ class SafetyFilterQP:
             b: (m,) right-hand sides b of A u ≥ b.
             lower: (n,) lower bounds on u.
             upper: (n,) upper bounds on u (≥ lower).
-            stop: (n,) the strongest stop command for the last fallback; default zero.
+            stop: (n,) the strongest stop command for the last fallback, or a function
+                returning it (called only when the fallback is reached); default zero.
             relaxed_rows: (A', b') of the same shape as (A, b) to soften in the relaxed QP
                 instead of (A, b) (e.g. rows that push an already violated barrier back,
                 where its own row has lost its grip); default (A, b).
@@ -214,39 +285,43 @@ class SafetyFilterQP:
         n = self.n
         lower = np.asarray(lower, dtype=float).reshape(n)
         upper = np.asarray(upper, dtype=float).reshape(n)
-        if np.any(lower > upper):
+        if (lower > upper).any():
             raise ConfigError('the box of the safety filter is empty (lower > upper)')
         a = np.asarray(a, dtype=float).reshape(-1, n)
         b = np.asarray(b, dtype=float).reshape(-1)
         m = a.shape[0]
         if m > self.max_rows:
             self._allocate(m)
-        stop_u = np.zeros(n) if stop is None else np.asarray(stop, dtype=float).reshape(n)
         h = np.asarray(hessian, dtype=float).reshape(n, n)
         g = np.asarray(gradient, dtype=float).reshape(n)
-        if not (np.all(np.isfinite(h)) and np.all(np.isfinite(g)) and np.all(np.isfinite(a))
-                and np.all(np.isfinite(b)) and np.all(np.isfinite(lower))
-                and np.all(np.isfinite(upper))):
-            return self._stop(stop_u, lower, upper, a, b, start, 'non-finite QP data')
+        # One cheap test for all entries: a sum of squares (BLAS, no FP warnings) is finite
+        # only if every entry is; entries beyond ~1e150 overflow it and count as non-finite.
+        vdot = np.vdot
+        if not math.isfinite(vdot(h, h) + vdot(g, g) + vdot(a, a) + vdot(b, b)
+                             + vdot(lower, lower) + vdot(upper, upper)):
+            return self._stop(stop, lower, upper, a, b, start, 'non-finite QP data')
 
         self._c[:m] = a
-        self._c[m:] = 0.0
         self._l[:m] = b
-        self._l[m:] = -_INF
-        # A row that no input in the box can meet makes the QP infeasible: caught here in
-        # O(mn) instead of by ProxQP running to its iteration cap.
-        reach = np.maximum(a * lower, a * upper).sum(axis=1)
-        hopeless = np.flatnonzero(reach < b - self.settings.feasibility_tol)
-        if hopeless.size:
-            reason = f'QP infeasible: row {int(hopeless[0])} cannot be met within the limits'
+        if m != self._rows:  # rows beyond m: inactive (0·u ≥ −inf)
+            self._c[m:] = 0.0
+            self._l[m:] = -_INF
+            self._rows = m
+        # ProxQP runs to its iteration cap on an infeasible QP: a row that no input in the
+        # box can meet is caught first, in O(mn). DAQP proves infeasibility itself, quickly.
+        hopeless = self._proxqp and self._hopeless(a, b, lower, upper)
+        if hopeless:
+            reason = self._hopeless_reason(a, b, lower, upper)
         else:
             x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
-            violation = self._violation(x, a, b, lower, upper)
+            violation = self._check(x, a, b, lower, upper)
             if solved and violation <= self.settings.feasibility_tol:
-                return self._result(x, FilterStatus.OPTIMAL, a, b, np.zeros(m), iterations,
-                                    start)
-            reason = ('QP infeasible' if not solved
-                      else f'QP answer violates rows by {violation:.2e}')
+                return self._result(x, FilterStatus.OPTIMAL, self._margin[:m], b, np.zeros(m),
+                                    iterations, start)
+            if not solved:
+                reason = self._hopeless_reason(a, b, lower, upper) or 'QP infeasible'
+            else:
+                reason = f'QP answer violates rows by {violation:.2e}'
             self._main.reset()
 
         if relaxed_rows is not None:
@@ -257,8 +332,23 @@ class SafetyFilterQP:
                 self._l[:m] = b_soft
         u, slack, iterations, ok = self._solve_relaxed(h, g, a, b, lower, upper)
         if ok:
-            return self._result(u, FilterStatus.RELAXED, a, b, slack, iterations, start, reason)
-        return self._stop(stop_u, lower, upper, a, b, start, reason + '; relaxed QP failed')
+            return self._result(u, FilterStatus.RELAXED, a @ u - b, b, slack, iterations,
+                                start, reason)
+        return self._stop(stop, lower, upper, a, b, start, reason + '; relaxed QP failed')
+
+    def _hopeless(self, a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
+                  ) -> bool:
+        """Whether some row a·u ≥ b cannot be met by any u in the box."""
+        reach = np.maximum(a * lower, a * upper).sum(axis=1)
+        return bool((reach < b - self.settings.feasibility_tol).any())
+
+    def _hopeless_reason(self, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
+                         upper: np.ndarray) -> str:
+        reach = np.maximum(a * lower, a * upper).sum(axis=1)
+        hopeless = np.flatnonzero(reach < b - self.settings.feasibility_tol)
+        if hopeless.size:
+            return f'QP infeasible: row {int(hopeless[0])} cannot be met within the limits'
+        return ''
 
     def _solve_relaxed(self, h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray,
                        lower: np.ndarray, upper: np.ndarray
@@ -266,8 +356,11 @@ class SafetyFilterQP:
         n, m = self.n, a.shape[0]
         # Slack first, task a distant second: the task is scaled *down* (rather than the slack
         # up) so the objective stays of order ‖s‖² and ProxQP's duality-gap test stays usable.
-        task_scale = 1.0 / (max(float(np.max(np.abs(np.diag(h)))), 1e-12)
-                            * self.settings.slack_weight)
+        # The task's scale is its Hessian's, or, for a (nearly) linear task, a thousandth of
+        # its gradient's: a zero H must not blow the linear term up by 1e12 (ProxQP then
+        # fails the relaxed QP outright).
+        reference = max(float(np.abs(np.diag(h)).max()), 1e-3 * float(np.abs(g).max()), 1e-12)
+        task_scale = 1.0 / (reference * self.settings.slack_weight)
         hr, gr = self._h_relaxed, self._g_relaxed
         hr[:n, :n] = h * task_scale
         hr[n:, n:] = 0.0
@@ -292,31 +385,47 @@ class SafetyFilterQP:
             self._relaxed.reset()
         return np.clip(u, lower, upper), slack, iterations, ok
 
-    def _stop(self, stop_u: np.ndarray, lower: np.ndarray, upper: np.ndarray, a: np.ndarray,
-              b: np.ndarray, start: float, reason: str) -> FilterResult:
-        lo = np.where(np.isfinite(lower), lower, 0.0)
-        hi = np.where(np.isfinite(upper), upper, 0.0)
-        u = np.clip(np.where(np.isfinite(stop_u), stop_u, 0.0), lo, hi)
+    def _stop(self, stop: ArrayLike | Callable[[], ArrayLike] | None, lower: np.ndarray,
+              upper: np.ndarray, a: np.ndarray, b: np.ndarray, start: float, reason: str
+              ) -> FilterResult:
+        if callable(stop):
+            stop = stop()
+        stop_u = np.zeros(self.n) if stop is None else np.asarray(stop, dtype=float).reshape(
+            self.n)
+        # Clip to the bounds that are finite (a NaN or infinite bound clips nothing).
+        u = np.where(np.isfinite(stop_u), stop_u, 0.0)
+        u = np.where(np.isfinite(lower), np.maximum(u, lower), u)
+        u = np.where(np.isfinite(upper), np.minimum(u, upper), u)
         finite = np.all(np.isfinite(a), axis=1) & np.isfinite(b)
-        return self._result(u, FilterStatus.STOP, a[finite], b[finite], np.zeros(a.shape[0]), 0,
+        a, b = a[finite], b[finite]
+        return self._result(u, FilterStatus.STOP, a @ u - b, b, np.zeros(finite.shape[0]), 0,
                             start, reason)
 
-    def _violation(self, u: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
-                   upper: np.ndarray) -> float:
-        if not np.all(np.isfinite(u)):
-            return np.inf
-        worst = max(float(np.max(lower - u, initial=0.0)), float(np.max(u - upper, initial=0.0)))
-        if a.shape[0]:
-            worst = max(worst, float(np.max(b - a @ u, initial=0.0)))
-        return worst
+    def _check(self, u: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
+               upper: np.ndarray) -> float:
+        """Return the largest violation of a row or bound by u (inf if u is not finite).
 
-    def _result(self, u: np.ndarray, status: FilterStatus, a: np.ndarray, b: np.ndarray,
+        Leaves the margins a·u − b, u − lower, upper − u in ``self._margin[:m + 2n]``.
+        """
+        m, n = a.shape[0], self.n
+        margin = self._margin
+        rows = margin[:m]
+        np.matmul(a, u, out=rows)
+        rows -= b
+        np.subtract(u, lower, out=margin[m:m + n])
+        np.subtract(upper, u, out=margin[m + n:m + 2 * n])
+        worst = -float(margin[:m + 2 * n].min())  # NaN when u is not finite
+        return worst if worst == worst else math.inf
+
+    @staticmethod
+    def _result(u: np.ndarray, status: FilterStatus, residual: np.ndarray, b: np.ndarray,
                 slack: np.ndarray, iterations: int, start: float, reason: str = ''
                 ) -> FilterResult:
-        residual = a @ u - b if a.shape[0] else np.zeros(0)
-        tol = 1e-6 * (1.0 + np.abs(b))
-        active = np.flatnonzero(residual <= tol)
-        violation = float(np.max(-residual, initial=0.0))
+        if residual.shape[0]:
+            active = np.flatnonzero(residual <= 1e-6 * (1.0 + np.abs(b)))
+            violation = max(0.0, float(-residual.min()))
+        else:
+            active, violation = np.zeros(0, dtype=np.intp), 0.0
         return FilterResult(u=u, status=status, solve_time_s=time.perf_counter() - start,
                             active_rows=active, slack=slack, max_violation=violation,
                             iterations=iterations, reason=reason)
