@@ -165,6 +165,9 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       low_exclusive=True),
         ParameterSpec('task_frame', 'tool0', 'frame whose acceleration u_des is',
                       read_only=True),
+        ParameterSpec('qp_solver', _FILTER.settings.qp_solver,
+                      "QP solver of the filter: 'proxqp' or 'daqp' (exact, faster)",
+                      read_only=True),
     ),
     'robot_driver_sim': (
         ParameterSpec('rate', 125.0, 'joint_states publishing rate [Hz]', 1.0, 2000.0,
@@ -283,7 +286,8 @@ def filter_config(values: dict[str, Any]) -> ArmSafetyFilterConfig:
         safety_margin=float(values['safety_margin']),
         max_joint_velocity=_joint_values(values['max_joint_velocity']),
         max_joint_acceleration=_joint_values(values['max_joint_acceleration']),
-        period_s=1.0 / float(values['rate']))
+        period_s=1.0 / float(values['rate']),
+        settings=replace(ArmSafetyFilterConfig().settings, qp_solver=str(values['qp_solver'])))
 
 
 def control_points(values: dict[str, Any]) -> tuple[ControlPoint, ...]:

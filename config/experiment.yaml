@@ -45,6 +45,7 @@ safety_filter:
     rate: 125.0               # [Hz], Stream Motion's 8 ms cycle
     obstacle_timeout: 0.25    # [s]
     task_frame: tool0
+    qp_solver: proxqp         # or daqp: exact and ~2x faster (cbf_safety bench)
 
 robot_driver_sim:
   ros__parameters:

@@ -1,4 +1,4 @@
-"""The CBF safety-filter QP on one persistent, warm-started ProxQP problem.
+"""The CBF safety-filter QP on one persistent, warm-started ProxQP (or DAQP) problem.
 
 Solves the QPs of eqs. (3), (8), (12) and (18), written in the common form
 
@@ -22,6 +22,12 @@ points, up to 1e-1 away from the optimum; at eps_abs = 1e-9 without the duality-
 unrelated previous problem sometimes ran to the iteration cap, so a failed warm-started solve
 is retried cold before the QP is declared infeasible. Every returned solution is verified
 against every row and bound.
+
+``qp_solver='daqp'`` swaps ProxQP for one persistent ``daqp.Model`` (warm-started from the
+previous active set): a dual active-set method whose answer is the exact optimum of its final
+active set and which proves infeasibility instead of running to an iteration cap. On QPs
+recorded from the experiment (``cbf_safety bench``) it agreed with the reference to 1e-14
+and took about half ProxQP's time at m ≤ 64 rows, a fifth at 512.
 """
 
 from __future__ import annotations
@@ -65,6 +71,9 @@ class SafetyFilterSettings:
             entry of H (so "far above the task" whatever the task's scale).
         slack_linear_weight: weight of Σs (exact-penalty part) in the relaxed QP, relative
             to the same scale: rows that can be met exactly are met exactly.
+        qp_solver: ``'proxqp'`` (ProxSuite's dense ProxQP, the default) or ``'daqp'``
+            (DAQP, a dual active-set solver: exact, proves infeasibility, and measured about
+            twice as fast on this QP shape; ``eps_abs`` is then its primal tolerance).
     """
 
     eps_abs: float = 1e-9
@@ -216,6 +225,8 @@ class _DAQP:
 
 
 _BACKENDS = {'proxqp': _ProxQP, 'daqp': _DAQP}
+_NONE_ACTIVE = np.zeros(0, dtype=np.intp)
+_NONE_ACTIVE.setflags(write=False)
 _DAQP_INF = 1e30  # DAQP's "no bound"
 _DAQP_INFEASIBLE = -1
 
@@ -247,6 +258,8 @@ class SafetyFilterQP:
         self._c = np.zeros((m, n))
         self._l = np.full(m, -_INF)
         self._margin = np.zeros(m + 2 * n)
+        self._zeros = np.zeros(m)
+        self._zeros.setflags(write=False)  # the slack of every OPTIMAL result, shared
         self._h_relaxed = np.zeros((n + m, n + m))
         self._g_relaxed = np.zeros(n + m)
         self._c_relaxed = np.zeros((m, n + m))
@@ -316,8 +329,8 @@ class SafetyFilterQP:
             x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
             violation = self._check(x, a, b, lower, upper)
             if solved and violation <= self.settings.feasibility_tol:
-                return self._result(x, FilterStatus.OPTIMAL, self._margin[:m], b, np.zeros(m),
-                                    iterations, start)
+                return self._result(x, FilterStatus.OPTIMAL, self._margin[:m], b,
+                                    self._zeros[:m], iterations, start)
             if not solved:
                 reason = self._hopeless_reason(a, b, lower, upper) or 'QP infeasible'
             else:
@@ -422,10 +435,15 @@ class SafetyFilterQP:
                 slack: np.ndarray, iterations: int, start: float, reason: str = ''
                 ) -> FilterResult:
         if residual.shape[0]:
-            active = np.flatnonzero(residual <= 1e-6 * (1.0 + np.abs(b)))
-            violation = max(0.0, float(-residual.min()))
+            lowest = float(residual.min())
+            violation = max(0.0, -lowest)
+            # A row is active within 1e-6 (1 + |b|); usually none is: one bound tells.
+            if lowest > 1e-6 * (1.0 + max(float(b.max()), -float(b.min()))):
+                active = _NONE_ACTIVE
+            else:
+                active = np.flatnonzero(residual <= 1e-6 * (1.0 + np.abs(b)))
         else:
-            active, violation = np.zeros(0, dtype=np.intp), 0.0
+            active, violation = _NONE_ACTIVE, 0.0
         return FilterResult(u=u, status=status, solve_time_s=time.perf_counter() - start,
                             active_rows=active, slack=slack, max_violation=violation,
                             iterations=iterations, reason=reason)
