@@ -16,6 +16,13 @@ from the bag time instead (every 2 ms and with every message), for nodes run wit
 Messages are read and (for re-stamping) deserialized and serialized with rosbags and
 published as CDR bytes on publishers of the matching rclpy type; latched topics (offered
 durability transient local in the bag) are re-published latched.
+
+A bad bag ends the node at start with one FATAL line and exit status 2, before anything is
+published: missing, cut or corrupted (every message to be played is read once and counted
+against the bag's index), empty, or ``start_offset`` past its end. So does a played topic
+whose subscriber (e.g. ``obstacle_tracker`` on ``/vicon/box/box``) expects another message
+type than the bag holds, found while waiting for the subscribers: such a stream would
+never arrive.
 """
 
 from __future__ import annotations
@@ -35,8 +42,8 @@ from rosgraph_msgs.msg import Clock
 
 from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
-from cbf_safety.nodes.common import (CLOCK_QOS, LATCHED_QOS, NodeParameters, message_class,
-                                     ns_to_stamp, one_line, spin_node)
+from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, NodeParameters,
+                                     message_class, ns_to_stamp, one_line, spin_node)
 
 NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
@@ -123,10 +130,12 @@ class BagPlayerNode(Node):
                 self.connections.append(conn)
         if not self.topics:
             raise BadInputError(f'bag {bag} has no topic that can be played')
+        self._check_messages(bag)
         self.clock_pub = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
                           if self.publish_clock else None)
         self.played = 0
         self.failure = ''
+        self.failure_status = 1
         self._finished = self.create_guard_condition(self._on_finished)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='bag_player', daemon=True)
@@ -134,6 +143,47 @@ class BagPlayerNode(Node):
         self.get_logger().info(
             f'playing {bag}: {", ".join(sorted(self.topics))} at x{self.rate_factor:g}'
             + (', publishing /clock' if self.publish_clock else ', re-stamped to now'))
+
+    def _check_messages(self, bag: str) -> None:
+        """Read every message to be played once: refuse an empty, cut or corrupted bag.
+
+        rosbags writes no chunk checksums, so a damaged chunk can decompress into garbage:
+        the messages are counted against the bag's index and the re-stamped ones decoded,
+        so a bad file ends the node at start (exit 2) instead of halfway through playing.
+
+        Raises:
+            BadInputError: No message to play (also when ``start_offset`` is past the end),
+                or a message that cannot be read.
+        """
+        expected = sum(conn.msgcount for conn in self.connections)
+        if not expected:
+            raise BadInputError(f'bag {bag} is empty: no message on '
+                                f'{", ".join(sorted(self.topics))}')
+        length_s = (self.reader.end_time - self.reader.start_time) * 1e-9
+        if self.offset_ns and self.reader.start_time + self.offset_ns >= self.reader.end_time:
+            raise BadInputError(f'start_offset {self.offset_ns * 1e-9:g} s is past the end of '
+                                f'bag {bag} ({length_s:.3f} s long)')
+        count = 0
+        try:
+            for conn, _, raw in self.reader.messages(connections=self.connections):
+                if self.topics[conn.topic].restampable:
+                    _TYPESTORE.deserialize_cdr(bytes(raw), conn.msgtype)
+                count += 1
+        except Exception as err:  # bad chunk, bad CDR, ...
+            raise BadInputError(f'cannot read bag {bag}: corrupted after {count} messages '
+                                f'({one_line(err)})') from None
+        if count != expected:
+            raise BadInputError(f'cannot read bag {bag}: corrupted (read {count} of the '
+                                f'{expected} messages its index lists)')
+
+    def _type_conflict(self) -> str:
+        """Return why a played topic cannot reach its subscribers (another type), or ''."""
+        for name, topic in self.topics.items():
+            for info in self.get_subscriptions_info_by_topic(name):
+                if info.topic_type != topic.msgtype:
+                    return (f'wrong message type on {name}: the bag holds {topic.msgtype}, '
+                            f'but {info.node_name} subscribes {info.topic_type}')
+        return ''
 
     def destroy_node(self) -> None:
         """Stop the playback thread and close the bag, then destroy the node."""
@@ -147,6 +197,10 @@ class BagPlayerNode(Node):
         """Play in the playback thread; hand the end over to the executor's thread."""
         try:
             self._wait_for_subscribers()
+            conflict = self._type_conflict()
+            if conflict:
+                self.failure, self.failure_status = conflict, EXIT_BAD_INPUT
+                self._stop.set()
             while not self._stop.is_set():
                 count = self._play_once()
                 if not self.loop or count == 0:
@@ -155,12 +209,14 @@ class BagPlayerNode(Node):
             if self._stop.is_set() or not self.context.ok():
                 return  # the node is shutting down: a publish raced with it
             self.failure = one_line(err)
-        if not self._stop.is_set() and self.context.ok():
+        if (self.failure or not self._stop.is_set()) and self.context.ok():
             self._finished.trigger()
 
     def _on_finished(self) -> None:
         """Run by the executor when playback ended: report and end rclpy.spin in main()."""
-        if self.failure:
+        if self.failure_status == EXIT_BAD_INPUT:
+            self.get_logger().fatal(f'{self.failure}; nothing played')
+        elif self.failure:
             self.get_logger().error(f'playback failed: {self.failure}')
         else:
             self.get_logger().info(f'done: {self.played} messages played')
@@ -177,6 +233,8 @@ class BagPlayerNode(Node):
             publishers['/clock'] = self.clock_pub
         start = time.monotonic()
         while time.monotonic() - start < SUBSCRIBER_WAIT_S and not self._stop.is_set():
+            if self._type_conflict():
+                return
             if all(p.get_subscription_count() for p in publishers.values()):
                 self._stop.wait(SETTLE_S)
                 self.get_logger().info(
@@ -234,7 +292,8 @@ class BagPlayerNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Play the bag until it ends (or SIGINT/SIGTERM).
 
-    Exit status 0 when done, 2 for a bag that cannot be opened, 1 when playback failed.
+    Exit status 0 when done; 2 for a bag that is missing, cut, corrupted or empty, or whose
+    topic has a subscriber of another message type; 1 when playback failed.
     """
     return spin_node(BagPlayerNode, NODE, args)
 

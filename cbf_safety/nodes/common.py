@@ -27,14 +27,18 @@ Quality of service, chosen per data flow:
 from __future__ import annotations
 
 import array
+import contextlib
 import importlib
+import os
 import signal
 import sys
+import tempfile
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import rclpy
+import yaml
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Transform, Twist
@@ -123,6 +127,36 @@ def parameter_descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     return descriptor
 
 
+def command_line_values(arguments: list[str], node_name: str) -> dict[str, Any]:
+    """Return the ``-p [node:]name:=value`` rules of ``arguments`` that apply to a node.
+
+    Values are parsed as YAML, as rcl parses them. Only rules inside ``--ros-args`` (up to
+    ``--``) count; a rule without a node prefix applies to every node.
+    """
+    values: dict[str, Any] = {}
+    inside, expect_rule = False, False
+    for token in arguments:
+        if expect_rule:
+            expect_rule = False
+            target, _, text = token.partition(':=')
+            node, _, name = target.rpartition(':')
+            if name and (not node or node.lstrip('/') == node_name):
+                try:
+                    values[name] = yaml.safe_load(text)
+                except yaml.YAMLError:
+                    values[name] = text
+        elif token == '--ros-args':
+            inside = True
+        elif token == '--':
+            inside = False
+        elif inside and token in ('-p', '--param'):
+            expect_rule = True
+    return values
+
+
+COMMAND_LINE: list[str] = sys.argv
+"""The arguments the node process was started with (set by :func:`spin_node`)."""
+
 Validator = Callable[[dict[str, Any], set[str]], 'str | None']
 Applier = Callable[[dict[str, Any], set[str]], None]
 
@@ -140,16 +174,28 @@ class NodeParameters:
     Checks across values at start are the node's: it builds its core configuration from
     :attr:`values`, which raises :class:`ConfigError`.
 
+    A ``-p`` value on the command line is checked too before anything is declared: rcl
+    silently drops one whose type differs from the parameter file's value for the same
+    name (``-p a_max:=fast`` would run with the file's a_max), so such a value is refused
+    here instead of ignored.
+
     Raises:
         ConfigError: At construction, when a start value is refused (one line, naming it).
     """
 
-    def __init__(self, node: Node, table: str) -> None:
+    def __init__(self, node: Node, table: str, arguments: list[str] | None = None) -> None:
         self._specs = {spec.name: spec for spec in specs_for(table)}
         self.validator: Validator | None = None
         self._apply: Applier | None = None
         self._refusal: str | None = None
         self.values: dict[str, Any] = {}
+        given = command_line_values(COMMAND_LINE if arguments is None else arguments,
+                                    node.get_name())
+        for name, value in given.items():
+            spec = self._specs.get(name)
+            reason = spec.check(value) if spec is not None else None
+            if reason:
+                raise ConfigError(f'parameter refused: {reason} (-p {name}:=...)')
         node.add_on_set_parameters_callback(self._on_set)
         try:
             declared = node.declare_parameters('', [
@@ -232,7 +278,35 @@ def load_robot(robot_description: str, control_points: list[str] | None = None,
                           f'({len(sizes)}) must have the same length')
     points = [ControlPoint(name, name, np.zeros(3), float(r)) for name, r in zip(names, sizes)]
     path = robot_description or bundled_urdf_path('fanuc_cr15ia_like')
-    return RobotModel(path, points, task_frame)
+    with _library_stderr() as printed:
+        model = RobotModel(path, points, task_frame)
+    if printed:  # a model that loads: keep what the URDF parser said (warnings)
+        sys.stderr.write(printed[0])
+    return model
+
+
+@contextlib.contextmanager
+def _library_stderr() -> Iterator[list[str]]:
+    """Capture what C++ libraries print on file descriptor 2 (urdfdom's parse errors).
+
+    A URDF that does not load makes urdfdom print its own lines before Pinocchio raises;
+    the node's one FATAL line says the same, so on an exception the capture is dropped.
+    Otherwise the captured text is in the yielded list.
+    """
+    printed: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as capture:
+        os.dup2(capture.fileno(), 2)
+        try:
+            yield printed
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            text = capture.read().decode(errors='replace')
+            if text:
+                printed.append(text)
 
 
 def urdf_text(robot_description: str) -> str:
@@ -456,8 +530,11 @@ def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int
 
     ``rclpy.init``, build the node (a bad parameter at start: one FATAL line, exit 2),
     ``rclpy.spin``, and always ``destroy_node`` and ``try_shutdown``. A callback cut short by
-    the shutdown it raced with is not an error; a node that sets ``failure`` exits 1.
+    the shutdown it raced with is not an error; a node that sets ``failure`` exits with its
+    ``failure_status`` (default 1).
     """
+    global COMMAND_LINE
+    COMMAND_LINE = list(sys.argv if args is None else args)
     shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
     node = create_node(node_class, name)
@@ -474,4 +551,4 @@ def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return 1 if getattr(node, 'failure', False) else 0
+    return int(getattr(node, 'failure_status', 1)) if getattr(node, 'failure', False) else 0
