@@ -5,14 +5,24 @@
 ``nominal_trajectory``, ``safety_filter``, ``bag_recorder``), play the bag with
 ``bag_player``, stop everything, and compute ``summary.json`` from the recorded bag: the
 same keys, and the same definitions, as the offline replay.
+
+Interrupting a live run (Ctrl-C = SIGINT, SIGTERM, SIGHUP) stops every node the way the end
+of the bag does: the recorder closes its bag, so ``OUT/result/`` stays readable with what
+was recorded so far, and no node process is left behind (they run in sessions of their own,
+which a terminal's Ctrl-C does not reach). The run then ends with ``KeyboardInterrupt``
+(``cbf_safety`` exits 1); no summary is written.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
+from types import FrameType, TracebackType
 from typing import Any
 
 import numpy as np
@@ -33,6 +43,8 @@ RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/jo
             '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
             '/safety_filter/markers', '/diagnostics', '/robot_description')
 FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
+START_TIMEOUT_S = 60.0
+"""Longest wait for the nodes' start lines, s."""
 
 
 def bundled_bag(name: str = 'walk_around') -> Path:
@@ -54,6 +66,42 @@ def _domain() -> int:
     return 1 + (os.getpid() * 11 + int(time.time())) % 100
 
 
+class StopSignals:
+    """While entered (main thread only): SIGINT, SIGTERM and SIGHUP ask the run to stop.
+
+    The handler only records the request; the run polls :attr:`requested` (or waits with
+    :meth:`wait`) between steps, so a signal never lands halfway through starting or
+    stopping a node process, and a second Ctrl-C cannot cut the clean-up short. The previous
+    handlers are restored on exit. Outside the main thread nothing is installed (Python
+    allows signal handlers there only), and :attr:`requested` stays None.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.requested: str | None = None
+        self._event = threading.Event()
+        self._previous: dict[int, Any] = {}
+
+    def _note(self, signum: int, _frame: FrameType | None) -> None:
+        self.requested = signal.Signals(signum).name
+        self._event.set()
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; True as soon as a stop was asked for."""
+        return self._event.wait(max(0.0, seconds))
+
+    def __enter__(self) -> 'StopSignals':
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._note) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 def _write_parameter_file(path: Path, values: dict[str, dict[str, Any]]) -> None:
     """Write node sections (no ``/**``) so every value is explicit and wins."""
     content = {node: {'ros__parameters': params} for node, params in values.items()}
@@ -61,9 +109,19 @@ def _write_parameter_file(path: Path, values: dict[str, dict[str, Any]]) -> None
 
 
 def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
-             delay: float | None, use_predictor: bool, startup_s: float = 4.0
+             delay: float | None, use_predictor: bool, startup_s: float = 1.0
              ) -> dict[str, Any]:
-    """Run the nodes over DDS on ``bag`` in real time; write OUT/result/ and summary.json."""
+    """Run the nodes over DDS on ``bag`` in real time; write OUT/result/ and summary.json.
+
+    The player starts once every other node has logged its start line (they load Pinocchio
+    and the URDF, which takes seconds on a loaded machine) and ``startup_s`` more have
+    passed, for discovery.
+
+    Raises:
+        BadInputError: The bag or the parameters are unusable (before any node starts).
+        RuntimeError: A node exited at start, or the player did not finish in time.
+        KeyboardInterrupt: SIGINT, SIGTERM or SIGHUP; every node was stopped first.
+    """
     recording = read_obstacle_recording(bag)  # refuses a bad bag before anything starts
     values = load_parameter_file(params) if params is not None else default_parameters()
     if gamma is not None:
@@ -86,25 +144,65 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     _write_parameter_file(param_file, {n: values[n] for n in NODES})
 
     processes = NodeProcesses(_domain(), out / 'logs')
-    try:
-        for node in (*PIPELINE, 'bag_recorder'):
-            processes.start(node, params_file=param_file)
-        time.sleep(startup_s)  # discovery and start-up (Pinocchio, the URDF) of every node
-        for node, process in processes.processes.items():
-            if process.poll() is not None:
-                raise RuntimeError(f'{node} exited at start (code {process.returncode}): '
-                                   f'{processes.log(node).strip().splitlines()[-1:]}')
-        player = processes.start('bag_player', params_file=param_file)
-        player.wait(timeout=recording.duration_s + 60.0)
-        time.sleep(1.0)  # the last commands reach the recorder
-    finally:
-        processes.stop_all()
+    with StopSignals() as stop:
+        try:
+            _run_nodes(processes, param_file, recording.duration_s + 60.0, startup_s, stop)
+        finally:
+            processes.stop_all()
+    if stop.requested:
+        print(f'cbf_safety: interrupted ({stop.requested}); every node stopped, the run so '
+              f'far is in {result}/', file=sys.stderr, flush=True)
+        raise KeyboardInterrupt(stop.requested)
     config = experiment_config(values)
     summary = summary_from_result_bag(result, config, recording.topic)
     summary.update({'bag': str(bag), 'delay_s': config.delay_s, 'predictor': use_predictor,
                     'replay': 'realtime'})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
+
+
+def _started(processes: NodeProcesses, node: str) -> bool:
+    """Return True once ``node`` has logged its start line (the last step of its set-up)."""
+    if processes.processes[node].poll() is not None:
+        return True
+    return any(line.startswith('[INFO]') and f'[{node}]:' in line
+               for line in processes.log(node).splitlines())
+
+
+def _run_nodes(processes: NodeProcesses, param_file: Path, play_timeout_s: float,
+               startup_s: float, stop: StopSignals) -> None:
+    """Start the pipeline and the recorder, then the player; return when it is done or stopped.
+
+    Raises:
+        RuntimeError: A node exited at start, or the player did not finish in time.
+    """
+    nodes = (*PIPELINE, 'bag_recorder')
+    for node in nodes:
+        if stop.requested:
+            return
+        processes.start(node, params_file=param_file)
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while not all(_started(processes, node) for node in nodes):
+        if stop.wait(0.1):
+            return
+        if time.monotonic() > deadline:
+            late = [node for node in nodes if not _started(processes, node)]
+            raise RuntimeError(f'{", ".join(late)} did not start within '
+                               f'{START_TIMEOUT_S:.0f} s; see {processes.log_folder}/')
+    if stop.wait(startup_s):  # discovery
+        return
+    for node, process in processes.processes.items():
+        if process.poll() is not None:
+            raise RuntimeError(f'{node} exited at start (code {process.returncode}): '
+                               f'{processes.log(node).strip().splitlines()[-1:]}')
+    player = processes.start('bag_player', params_file=param_file)
+    deadline = time.monotonic() + play_timeout_s
+    while player.poll() is None:
+        if stop.wait(0.05):
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'bag_player did not finish within {play_timeout_s:.0f} s')
+    stop.wait(1.0)  # the last commands reach the recorder
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
