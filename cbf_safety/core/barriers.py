@@ -289,7 +289,7 @@ class DistanceVelocityBarrier:
             drift = jdot_qdot[None] - obstacle_accelerations[:, None]
         rho = np.sqrt(np.add.reduce(offset * offset, axis=2))             # (N, k)
         close = None
-        if (rho < _MIN_SEPARATION_M).any():  # coincident centres: direction +z (rare)
+        if rho.min() < _MIN_SEPARATION_M:  # coincident centres: direction +z (rare)
             close = rho < _MIN_SEPARATION_M
             safe_rho = np.where(close, 1.0, rho)
             normal = np.where(close[..., None], np.array([0.0, 0.0, 1.0]),
@@ -297,9 +297,9 @@ class DistanceVelocityBarrier:
         else:
             safe_rho = rho
             normal = offset / rho[..., None]
-        radius = self.radius_m
-        if np.ndim(radius) and np.size(radius) == k * count:
-            radius = np.reshape(radius, (count, k))
+        radius = self.radius_m  # a float or a 1-D array (__post_init__)
+        if isinstance(radius, np.ndarray) and radius.size == k * count:
+            radius = radius.reshape(count, k)
         d = rho - radius
         d_dot = np.add.reduce(normal * w, axis=2)
         curvature = (np.add.reduce(w * w, axis=2) - d_dot * d_dot) / safe_rho
