@@ -57,7 +57,7 @@ setup(
     ],
     python_requires='>=3.10',
     install_requires=INSTALL_REQUIRES,
-    extras_require={'test': TEST_REQUIRES},
+    extras_require={'test': TEST_REQUIRES, 'bench': ['osqp']},
     zip_safe=True,
     maintainer='cbf_safety developers',
     maintainer_email='cbf-safety@example.com',

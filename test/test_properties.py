@@ -7,9 +7,9 @@ Hypothesis draws the inputs; every test asserts what must hold for *any* of them
 * :class:`ArmSafetyFilter` (eq. (18)): finite command within the acceleration and velocity
   limits; an OPTIMAL answer meets every eq. (17) row, rebuilt here independently.
 * Both: the filter falls back only when it must (a QP with a point 1e-4 inside every row is
-  OPTIMAL; finite data never need STOP, since the relaxed QP is always feasible). These two
-  are strict xfails with the shrunk reproducers as explicit examples: the ProxQP backend
-  fails them (see the reasons); they start passing, and must then lose the mark, once fixed.
+  OPTIMAL; finite data never need STOP, since the relaxed QP is always feasible). The
+  shrunk reproducers of what ProxQP once got wrong here (an answer at the iteration cap
+  thrown away, feasible point-boxes called infeasible) are explicit examples.
 * :class:`ObstacleTracker`: never raises, finite estimates, every sample counted.
 * :class:`SavitzkyGolayDifferentiator`, :class:`DelayPredictor`, :class:`LineTask`: finite
   outputs for finite inputs.
@@ -39,7 +39,7 @@ from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
 from cbf_safety.core.obstacle_tracker import (REJECTION_REASONS, ObstacleTracker,
                                               ObstacleTrackerConfig)
 from cbf_safety.core.robot_model import RobotModel, bundled_urdf_path
-from cbf_safety.core.safety_filter import FilterStatus, SafetyFilterQP
+from cbf_safety.core.safety_filter import ITERATION_CAP_NOTE, FilterStatus, SafetyFilterQP
 from cbf_safety.core.savitzky_golay import SavitzkyGolayDifferentiator
 
 BOX_TOL = 1e-9      # the command is clipped to the box: only rounding is allowed
@@ -144,7 +144,7 @@ def test_qp_answer_is_finite_in_the_box_and_optimal_means_feasible(problems) -> 
         if result.status is FilterStatus.OPTIMAL:
             assert np.all(p['a'] @ result.u >= p['b'] - ROW_TOL), (p['a'] @ result.u - p['b'])
             assert result.max_violation <= ROW_TOL
-            assert result.reason == ''
+            assert result.reason in ('', ITERATION_CAP_NOTE)
         else:
             assert result.reason, result
 
@@ -158,12 +158,6 @@ def _qp(hessian, gradient, a, b, lower, upper) -> dict[str, np.ndarray]:
             'stop': np.zeros(n)}
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'ProxQP backend gives up solvable QPs when a solve hits max_iter=200 with a dual residual '
-    'just above eps_abs=1e-9: (1) H=[[1e-7]], g=[1e-7], box [-1, 1], no rows, filter sized '
-    'for >= 2 rows (padded rows): reported RELAXED "QP infeasible"; (2) H=diag(0, 100), '
-    'g=(1, 0), row 0*u >= 1, box [-2, 2] x {0}: the relaxed QP (always feasible) stalls at '
-    'dual residual 1e-8 (the task scaled by 1/(100*slack_weight)) -> STOP'))
 @settings(_settings(150), phases=(Phase.explicit, Phase.generate),
           report_multiple_bugs=False)
 @example(problem=_qp([[1e-7]], [1e-7], [], [], [-1.0], [1.0]))
@@ -394,11 +388,6 @@ _CASE_BOX_ONLY = (replace(_SMALL, rotation_weight=1.0), np.array([0.0, 0, 1, 0, 
                   np.array([0.0, 0, 0, 0, 0, 2]))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    'ProxQP hits max_iter=200 with residuals just above eps_abs=1e-9 and the filter treats '
-    'that as failure: the box-only QP of _CASE_BOX_ONLY is reported RELAXED "QP infeasible"; '
-    'the relaxed QP of _CASE_RELAXED_FAILS (dual residual 1.01e-9, primal 1e-27) is '
-    'discarded and the arm gets STOP instead of the escape. qp_solver="daqp" passes both'))
 @settings(_settings(150), phases=(Phase.explicit, Phase.generate),
           report_multiple_bugs=False)
 @example(case=_CASE_RELAXED_FAILS)

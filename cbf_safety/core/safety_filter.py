@@ -46,6 +46,9 @@ from cbf_safety.core.errors import ConfigError
 
 _INF = 1e20  # ProxQP's "no bound"
 
+#: The reason of an OPTIMAL result whose solver stopped at its iteration cap, feasible.
+ITERATION_CAP_NOTE = 'iteration cap reached; the feasible answer is used'
+
 #: The QP solvers the filter can use (``SafetyFilterSettings.qp_solver``).
 QP_SOLVERS = ('proxqp', 'daqp')
 
@@ -137,6 +140,9 @@ class _ProxQP:
         self.qp.settings.eps_duality_gap_abs = settings.eps_abs
         self.qp.settings.eps_duality_gap_rel = 0.0
         self.qp.settings.max_iter = int(settings.max_iter)
+        # At its default 1e-4 ProxQP called feasible point-box problems infeasible (measured
+        # with H ≈ 0, n ≥ 3); infeasible ones are caught before ProxQP is called.
+        self.qp.settings.eps_primal_inf = 1e-10
         self.qp.settings.verbose = False
         self.upper_c = np.full(m, _INF)
         self.initialized = False
@@ -328,9 +334,13 @@ class SafetyFilterQP:
         else:
             x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
             violation = self._check(x, a, b, lower, upper)
-            if solved and violation <= self.settings.feasibility_tol:
+            if violation <= self.settings.feasibility_tol:
+                # Solved, or stopped at the iteration cap at a point that meets every row and
+                # bound (measured: ProxQP did, 1e-9 short of its dual tolerance): a safe
+                # command, used, and said so.
+                note = '' if solved else ITERATION_CAP_NOTE
                 return self._result(x, FilterStatus.OPTIMAL, self._margin[:m], b,
-                                    self._zeros[:m], iterations, start)
+                                    self._zeros[:m], iterations, start, note)
             if not solved:
                 reason = self._hopeless_reason(a, b, lower, upper) or 'QP infeasible'
             else:
@@ -393,7 +403,9 @@ class SafetyFilterQP:
         u, slack = x[:n], np.maximum(x[n:n + m], 0.0) / row_scale[:m]
         in_box = np.all(u >= lower - self.settings.feasibility_tol) and np.all(
             u <= upper + self.settings.feasibility_tol)
-        ok = bool(solved and in_box and np.all(np.isfinite(x)))
+        # The rows are soft here: any finite answer within the box is a valid command, even
+        # one the solver did not certify optimal (never worse than the stop).
+        ok = bool(in_box and np.all(np.isfinite(x)))
         if not ok:
             self._relaxed.reset()
         return np.clip(u, lower, upper), slack, iterations, ok
