@@ -397,7 +397,8 @@ class _OSQP:
         self.a_pattern = sparse.csc_matrix(np.ones((m + n, n)))
         self.settings: dict[str, Any] = {'verbose': False}
         if tight:
-            self.settings.update(eps_abs=1e-9, eps_rel=0.0, polishing=True, max_iter=4000)
+            # No polishing: OSQP's C code prints a line per solve when it has nothing to polish.
+            self.settings.update(eps_abs=1e-9, eps_rel=0.0, max_iter=4000)
         self.problem: Any = None
 
     def __call__(self, qp: QPInstance) -> np.ndarray:
