@@ -239,6 +239,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f'cbf_safety {args.command}: interrupted', file=sys.stderr)
         return EXIT_FAILURE
+    except RuntimeError as error:  # a live run whose nodes failed: said in one line
+        print(f'cbf_safety {args.command}: {error}', file=sys.stderr)
+        return EXIT_FAILURE
 
 
 if __name__ == '__main__':

@@ -56,8 +56,8 @@ class NodeProcesses:
         ``-p name:=value`` does not override the parameter file's node section.
         """
         args = [str(BIN / node), '--ros-args']
-        if params_file is not None:
-            args += ['--params-file', str(params_file)]
+        if params_file is not None:  # absolute: the node runs in the log folder
+            args += ['--params-file', str(Path(params_file).resolve())]
         for override in overrides:
             args += ['-p', f'{node}:{override}']
         with open(self.log_folder / f'{node}.log', 'w') as log:

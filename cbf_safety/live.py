@@ -133,6 +133,8 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
         values['delay_predictor']['delay'] = 0.0
         values['safety_filter']['delay'] = 0.0
     values['obstacle_tracker']['input_topics'] = [recording.topic]
+    out = Path(out).resolve()  # the nodes run in their log folder: every path absolute
+    bag = Path(bag).resolve()
     out.mkdir(parents=True, exist_ok=True)
     result = out / 'result'
     if result.exists():
