@@ -6,7 +6,9 @@ node clock, so ``use_sim_time`` is honoured) runs one cycle of the core
 
 1. inputs, all referring to t + τ, the time a command sent now takes effect (Section VII-B):
    the newest ``/predicted/joint_states``, ``/predicted/obstacle_state`` (carried from its
-   stamp to t + τ with its velocity and acceleration, a few ms) and ``/nominal/accel``
+   stamp to t + τ with its velocity and acceleration, a few ms; when the mocap stream
+   pauses for more than ``CARRY_LIMIT_S``, held and moved on at constant velocity, both
+   kept clear of, rather than extrapolated along a guessed path) and ``/nominal/accel``
    (u_des);
 2. when any of them is older than ``obstacle_timeout`` (its stamp against t + τ), or none
    has arrived yet, no QP is trusted: :meth:`ArmSafetyFilter.brake` (which holds once
@@ -62,6 +64,12 @@ FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
 """The fallback key-value, from best to worst."""
 _LEVELS = {'optimal': DiagnosticStatus.OK, 'relaxed': DiagnosticStatus.WARN,
            'stale': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
+
+CARRY_LIMIT_S = 0.03
+"""Oldest obstacle prediction carried on with its acceleration, s (three 100 Hz mocap periods).
+
+Older ones are held and moved on at constant velocity instead (see
+:meth:`SafetyFilterNode._obstacles_at`)."""
 
 H_GREEN_M = 0.3
 """Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
@@ -238,14 +246,10 @@ class SafetyFilterNode(Node):
             self.used_obstacles = np.zeros((0, 3))
             self.used_velocities = np.zeros((0, 3))
         else:
-            obstacles = self.obstacles
-            assert obstacles is not None and self.nominal is not None
-            p, v, a = self._carry.predict_obstacle(
-                obstacles.stamp_s, obstacles.positions, obstacles.velocities,
-                obstacles.accelerations, target)
-            self.used_obstacles, self.used_velocities = p, v
-            command = self.filter.step(self.plan[1], self.plan[2], ObstacleSet(p, v, a),
-                                       self.nominal[1])
+            assert self.nominal is not None
+            used = self._obstacles_at(target)
+            self.used_obstacles, self.used_velocities = used.positions, used.velocities
+            command = self.filter.step(self.plan[1], self.plan[2], used, self.nominal[1])
             fallback = command.result.status.value
             reason = command.result.reason or ''
         self.last_command_stamp = now
@@ -265,6 +269,30 @@ class SafetyFilterNode(Node):
         self.last_fallback = fallback
         self._note(fallback, reason, command)
         self._maybe_report(now)
+
+    def _obstacles_at(self, target: float) -> ObstacleSet:
+        """Return the obstacle points the QP keeps clear of at t + τ = ``target``.
+
+        A fresh prediction (at most ``CARRY_LIMIT_S`` old) is carried to ``target`` with
+        its velocity and acceleration. An older one (the mocap stream paused: occlusion, a
+        dead tracker) is not extrapolated along a guessed path until ``obstacle_timeout``
+        stops the robot: the acceleration of a person coming to a halt, carried for a
+        quarter of a second, would move the obstacle 5-10 cm back out of the robot's way.
+        The QP then keeps clear of two points per obstacle: held where it was last
+        predicted, at rest, and moved on from there at its last velocity, which covers the
+        obstacle that stopped and the one that kept going.
+        """
+        obstacles = self.obstacles
+        assert obstacles is not None
+        age = target - obstacles.stamp_s
+        if age <= CARRY_LIMIT_S:
+            return ObstacleSet(*self._carry.predict_obstacle(
+                obstacles.stamp_s, obstacles.positions, obstacles.velocities,
+                obstacles.accelerations, target))
+        held, velocity = obstacles.positions, obstacles.velocities
+        rest = np.zeros_like(held)
+        return ObstacleSet(np.vstack([held, held + velocity * age]),
+                           np.vstack([rest, velocity]), np.vstack([rest, rest]))
 
     # -- reporting
 
