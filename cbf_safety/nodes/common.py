@@ -531,13 +531,25 @@ def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int
     ``rclpy.init``, build the node (a bad parameter at start: one FATAL line, exit 2),
     ``rclpy.spin``, and always ``destroy_node`` and ``try_shutdown``. A callback cut short by
     the shutdown it raced with is not an error; a node that sets ``failure`` exits with its
-    ``failure_status`` (default 1).
+    ``failure_status`` (default 1). A SIGINT/SIGTERM that arrives while the node is being
+    built ends it there, exit 0: before ``rclpy.init`` rclpy would not see it (the node
+    would spin until SIGKILLed), after it the set-up fails on a context that is gone.
     """
     global COMMAND_LINE
     COMMAND_LINE = list(sys.argv if args is None else args)
     shutdown = ShutdownRequest.install()
     rclpy.init(args=args)
-    node = create_node(node_class, name)
+    try:
+        node = create_node(node_class, name)
+    except Exception:
+        if not shutdown.requested:
+            raise
+        node = None  # stopped while starting: its context went away under the set-up
+    if shutdown.requested:  # SIGINT/SIGTERM while starting (before rclpy could act on it)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        return 0
     if node is None:
         rclpy.try_shutdown()
         return EXIT_BAD_INPUT
