@@ -19,6 +19,7 @@ import math
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Iterator
@@ -550,39 +551,58 @@ def test_bag_player_refuses_a_bad_bag_with_one_line_and_exit_2(ros, bad_bags, tm
 # ----------------------------------------------------------------------- 6. Ctrl-C
 
 
-def test_interrupted_live_run_leaves_no_process_and_a_readable_bag(tmp_path):
-    """``cbf_safety replay BAG --realtime`` SIGINTed while playing: nodes gone, bag readable.
+def _interrupt_live_run(tmp_path: Path, sig: signal.Signals, log: str, text: str,
+                        after_s: float) -> tuple[subprocess.CompletedProcess, Path, float]:
+    """Start ``cbf_safety replay BAG --realtime`` in a group of its own; signal it.
 
-    The command runs in a process group of its own (as a shell job); SIGINT to the group is
-    a Ctrl-C. Its nodes run in sessions of their own, so they are stopped by the command.
+    The signal goes to the command's process group (a shell job's Ctrl-C) ``after_s`` after
+    ``text`` first shows in the node log ``log``. Returns the finished command, its output
+    folder and the time from the signal to its exit (s).
     """
     bag = write_pieces(tmp_path / 'slice', [(3.0, 13.0)])
     out = tmp_path / 'live'
-    env = launcher.ros_environment(private_domain())
     command = subprocess.Popen([str(launcher.BIN / 'cbf_safety'), 'replay', str(bag),
-                                '--realtime', '--out', str(out)], env=env,
+                                '--realtime', '--out', str(out)],
+                               env=launcher.ros_environment(private_domain()),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                start_new_session=True)
-    player_log = out / 'logs' / 'bag_player.log'
+    watched = out / 'logs' / f'{log}.log'
     try:
         deadline = time.monotonic() + 60.0
-        while 'playing' not in (player_log.read_text() if player_log.exists() else ''):
+        while text not in (watched.read_text() if watched.exists() else ''):
             assert command.poll() is None and time.monotonic() < deadline, \
                 command.communicate()
-            time.sleep(0.1)
-        time.sleep(2.5)
-        interrupted = time.monotonic()
-        os.killpg(command.pid, signal.SIGINT)
-        _, err = command.communicate(timeout=30.0)
+            time.sleep(0.05)
+        time.sleep(after_s)
+        signalled = time.monotonic()
+        os.killpg(command.pid, sig)
+        stdout, stderr = command.communicate(timeout=30.0)
     finally:
         if command.poll() is None:
             os.killpg(command.pid, signal.SIGKILL)
-    stop_s = time.monotonic() - interrupted
-    assert command.returncode == 1
-    assert 'interrupted (SIGINT)' in err and 'Traceback' not in err, err
+            command.wait()
+    done = subprocess.CompletedProcess(command.args, command.returncode, stdout, stderr)
+    return done, out, time.monotonic() - signalled
+
+
+def _no_node_left(out: Path) -> None:
     found = subprocess.run(['pgrep', '-f', str(out / 'parameters.yaml')], capture_output=True,
                            text=True)
-    assert found.stdout.strip() == ''
+    assert found.stdout.strip() == '', found.stdout
+
+
+def test_ctrl_c_of_a_live_run_leaves_no_process_and_a_readable_bag(tmp_path):
+    """``cbf_safety replay BAG --realtime`` SIGINTed while playing: nodes gone, bag readable.
+
+    The nodes run in sessions of their own (a terminal's Ctrl-C does not reach them), so the
+    command stops them: exit 1 with one "interrupted" line, no node left, no traceback
+    anywhere, and the recorder's bag closed with what was recorded (every topic there).
+    """
+    done, out, stop_s = _interrupt_live_run(tmp_path, signal.SIGINT, 'bag_player', 'playing',
+                                            2.5)
+    assert done.returncode == 1
+    assert 'interrupted (SIGINT)' in done.stderr and 'Traceback' not in done.stderr, done.stderr
+    _no_node_left(out)
     for log in (out / 'logs').glob('*.log'):
         assert 'Traceback' not in log.read_text(), log
     with AnyReader([out / 'result']) as reader:
@@ -590,7 +610,56 @@ def test_interrupted_live_run_leaves_no_process_and_a_readable_bag(tmp_path):
         assert sum(1 for _ in reader.messages()) == sum(counts.values())
     assert counts['/joint_command'] > 100 and counts[OBSTACLE_TOPIC] > 50, counts
     assert counts['/robot_description'] == 1
-    print(f'\nSIGINT: all stopped in {stop_s:.2f} s; result bag {counts}')
+    print(f'\nSIGINT: every node stopped {stop_s:.2f} s later; result bag {counts}')
+
+
+def test_sigterm_of_a_starting_live_run_leaves_no_process_behind(tmp_path):
+    """SIGTERM (``kill``, a CI timeout) while the nodes start: all stopped, the bag readable."""
+    done, out, stop_s = _interrupt_live_run(tmp_path, signal.SIGTERM, 'bag_recorder',
+                                            '[INFO]', 0.0)
+    assert done.returncode == 1
+    assert 'interrupted (SIGTERM)' in done.stderr, done.stderr
+    _no_node_left(out)
+    assert stop_s < 9.0  # every node obeyed its SIGINT (stop_all SIGKILLs after 10 s)
+    assert not (out / 'logs' / 'bag_player.log').exists()  # playing never started
+    with AnyReader([out / 'result']) as reader:
+        assert sum(1 for _ in reader.messages()) == sum(c.msgcount for c in reader.connections)
+    print(f'\nSIGTERM at start-up: every node stopped {stop_s:.2f} s later')
+
+
+STOPPED_WHILE_STARTING = '''
+import os, signal, sys
+import rclpy
+from rclpy.node import Node
+from cbf_safety.nodes.common import spin_node
+moment = sys.argv[1]
+if moment == 'before_init':  # rclpy has no signal handler yet
+    real_init = rclpy.init
+    def init(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_init(*args, **kwargs)
+    rclpy.init = init
+class Starting(Node):
+    def __init__(self):
+        super().__init__('starting')
+        if moment == 'while_building':  # rclpy shuts the context down under the set-up
+            os.kill(os.getpid(), signal.SIGINT)
+        self.create_timer(0.1, lambda: None)
+sys.exit(spin_node(Starting, 'starting', ['starting']))
+'''
+
+
+@pytest.mark.parametrize('moment', ['before_init', 'while_building'])
+def test_a_node_stopped_while_it_starts_exits_0_at_once(moment):
+    """SIGINT before rclpy can act on it, or while the node is being built: exit 0 at once.
+
+    (Before, the first kind was swallowed, and the node ran until stop_all SIGKILLed it
+    10 s later; the second ended in a traceback about an invalid context.)
+    """
+    done = subprocess.run([sys.executable, '-c', STOPPED_WHILE_STARTING, moment],
+                          capture_output=True, text=True, timeout=30.0,
+                          env=launcher.ros_environment(private_domain()))
+    assert done.returncode == 0 and 'Traceback' not in done.stderr, done.stderr
 
 
 # ----------------------------------------------------------------------- 7. recorder
