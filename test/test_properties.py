@@ -386,12 +386,31 @@ _CASE_RELAXED_FAILS = (replace(_SMALL, rotation_weight=0.03125), _Z6, _Z6, _Z6,
 _CASE_BOX_ONLY = (replace(_SMALL, rotation_weight=1.0), np.array([0.0, 0, 1, 0, 0, 0]),
                   np.array([1.0, 0, 0, 0, 0, 1]), _Z6, ObstacleSet.empty(),
                   np.array([0.0, 0, 0, 0, 0, 2]))
+#: Found in CI: ProxQP's relaxed answer at its iteration cap sat just outside the box and
+#: was thrown away (STOP); clipped into the box it is the escape (RELAXED).
+_CASE_RELAXED_OUT_OF_BOX = (
+    ArmSafetyFilterConfig(
+        gamma=92.61710940018179, a_max=7.793553106916368, obstacle_radius=0.07647760689728574,
+        safety_margin=0.09220399080749718,
+        max_joint_velocity=np.array([1.02, 0.58941589, 0.87122723, 2.51502642, 0.1, 0.6]),
+        max_joint_acceleration=np.array([1.1993548, 13.35901708, 0.57594452, 5.21977515,
+                                         5.39960167, 12.40394155]),
+        period_s=0.004, rotation_weight=0.49202104200291985, regularization=0.1,
+        joint_damping=5.3753903338747395e-257),
+    np.array([-2.58638384, 1e-08, 1.00514824, -0.601871169, -1.01805532, -1.72121161e-07]),
+    np.array([-1.14092947, 0.707741895, -1.05437903, 0.0, 0.0, 0.0]),
+    np.array([-1.14092947, 0.707741895, -1.05437903, 0.0, 0.0, 0.0]),
+    ObstacleSet(np.array([[-0.06373428, -0.03953406, 1.37862056]]),
+                np.array([[0.0, 0.0, 2.63431034]]),
+                np.array([[-8.36373284, -2.79085693, -4.71795406]])),
+    np.array([-2.32360984, 18.6366041, 0.0, -6.92629185, 0.0, 0.0]))
 
 
 @settings(_settings(150), phases=(Phase.explicit, Phase.generate),
           report_multiple_bugs=False)
 @example(case=_CASE_RELAXED_FAILS)
 @example(case=_CASE_BOX_ONLY)
+@example(case=_CASE_RELAXED_OUT_OF_BOX)
 @given(arm_cases())
 def test_arm_filter_falls_back_only_when_it_must(arm_filter: ArmSafetyFilter, case) -> None:
     """Eq. (18) with eq. (17) rows and the joint box strictly feasible (1e-4): OPTIMAL.

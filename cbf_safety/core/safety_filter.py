@@ -401,11 +401,10 @@ class SafetyFilterQP:
         x, solved, iterations = self._relaxed.solve(hr, gr, self._c_relaxed, lower_c,
                                                     self._lower_relaxed, self._upper_relaxed)
         u, slack = x[:n], np.maximum(x[n:n + m], 0.0) / row_scale[:m]
-        in_box = np.all(u >= lower - self.settings.feasibility_tol) and np.all(
-            u <= upper + self.settings.feasibility_tol)
-        # The rows are soft here: any finite answer within the box is a valid command, even
-        # one the solver did not certify optimal (never worse than the stop).
-        ok = bool(in_box and np.all(np.isfinite(x)))
+        # The rows are soft here: any finite answer, clipped into the box, is a valid command,
+        # even one the solver did not certify (ProxQP at its iteration cap may sit slightly
+        # outside the box); it is never worse than the stop.
+        ok = bool(np.all(np.isfinite(x)))
         if not ok:
             self._relaxed.reset()
         return np.clip(u, lower, upper), slack, iterations, ok
