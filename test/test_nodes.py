@@ -372,6 +372,8 @@ def test_bag_player_keeps_stamps_publishes_clock_and_exits_when_done(ros, tmp_pa
     ticks = np.array([m.clock.sec + m.clock.nanosec * 1e-9 for _, m in clock])
     assert ticks.size > count and np.all(np.diff(ticks) >= 0)
     assert ticks[-1] == pytest.approx(stamps[-1] + 0.003, abs=0.002)  # the last log time
-    # A node with use_sim_time runs on that clock.
+    # A node with use_sim_time runs on that clock: its stamps lie in the bag's time range
+    # (from the lead-in's start; the probe may have missed the first /clock ticks).
     sim = np.array([stamp_s(m) for _, m in states])
-    assert sim.size > 50 and np.all((sim >= ticks[0]) & (sim <= ticks[-1]))
+    bag_start = stamps[0] - 1.5 - 0.05
+    assert sim.size > 50 and np.all((sim >= bag_start) & (sim <= ticks[-1]))
