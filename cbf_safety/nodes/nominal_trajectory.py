@@ -19,19 +19,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cbf_safety.core.closed_loop import FLANGE_DOWN
-from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
+from cbf_safety.core.nominal_task import LineTask
 from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME, joint_arrays,
                                      load_robot, spin_node, stamp_to_s, validated)
+from cbf_safety.parameters import line_task_config as task_config
 
 NODE = 'nominal_trajectory'
-
-
-def task_config(values: dict[str, Any]) -> LineTaskConfig:
-    """Build the core line task's configuration from the node's parameter values."""
-    return LineTaskConfig(line_start=np.array(values['line_start'], dtype=float),
-                          line_end=np.array(values['line_end'], dtype=float),
-                          speed=float(values['speed']), kp=float(values['kp']),
-                          kd=float(values['kd']), wait_error_m=float(values['wait_error']))
 
 
 class NominalTrajectoryNode(Node):

@@ -27,10 +27,11 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
+from cbf_safety.core.obstacle_tracker import ObstacleTracker
 from cbf_safety.nodes.common import (MOCAP_QOS, NodeParameters, ObstacleStates, STATE_QOS,
                                      WORLD_FRAME, diagnostic_status, now_s, obstacle_state_msg,
                                      spin_node, stamp_to_s, validated)
+from cbf_safety.parameters import tracker_config
 
 NODE = 'obstacle_tracker'
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -45,15 +46,6 @@ def obstacle_names(topics: list[str]) -> list[str]:
     if len(set(short)) == len(short):
         return short
     return [topic.strip('/') for topic in topics]
-
-
-def tracker_config(values: dict[str, Any]) -> ObstacleTrackerConfig:
-    """Build the core tracker's configuration from the node's parameter values."""
-    return ObstacleTrackerConfig(
-        window=int(values['window']), polyorder=int(values['polyorder']),
-        period_s=float(values['sample_period']),
-        stale_timeout_s=float(values['stale_timeout']), max_speed=float(values['max_speed']),
-        workspace_radius_m=float(values['workspace_radius']))
 
 
 class ObstacleTrackerNode(Node):
