@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.safety_filter import FilterStatus, SafetyFilterQP
+from cbf_safety.core import safety_filter
+from cbf_safety.core.safety_filter import (QP_SOLVERS, SCREEN_MIN_ROWS, FilterStatus,
+                                           SafetyFilterQP, SafetyFilterSettings)
 
 
 def _exact(h, g, a, b, lower, upper) -> np.ndarray:
@@ -143,3 +145,86 @@ def test_empty_box_is_refused() -> None:
     qp = SafetyFilterQP(n=1, max_rows=1)
     with pytest.raises(ConfigError, match='box'):
         qp.solve(np.eye(1), np.zeros(1), np.zeros((0, 1)), np.zeros(0), np.ones(1), -np.ones(1))
+
+
+def test_nothing_binding_is_answered_without_a_solver_and_exactly() -> None:
+    """The unconstrained minimiser −H⁻¹g meets every row and bound: it is the answer, no solve."""
+    rng = np.random.default_rng(3)
+    jac = rng.normal(size=(6, 6))
+    h = jac.T @ jac + 0.1 * np.eye(6)
+    u_free = rng.uniform(-1.0, 1.0, 6)
+    a = rng.normal(size=(5, 6))
+    b = a @ u_free - 0.5
+    qp = SafetyFilterQP(n=6, max_rows=5)
+    result = qp.solve(h, -h @ u_free, a, b, -np.full(6, 2.0), np.full(6, 2.0))
+    assert result.status is FilterStatus.OPTIMAL and result.solves == 0
+    np.testing.assert_allclose(result.u, u_free, atol=1e-12)
+    # The same QP with one row through u_free's far side needs the solver.
+    b[0] = a[0] @ u_free + 0.5
+    result = qp.solve(h, -h @ u_free, a, b, -np.full(6, 2.0), np.full(6, 2.0))
+    assert result.status is FilterStatus.OPTIMAL and result.solves >= 1
+    assert a[0] @ result.u - b[0] >= -1e-7
+
+
+def _many_rows(rng: np.random.Generator, m: int, n: int = 6):
+    """A feasible QP with m rows of which a few bind, like a person's tracked points."""
+    jac = rng.normal(size=(6, n))
+    h = jac.T @ jac + 0.1 * np.eye(n)
+    x0 = rng.uniform(-5.0, 5.0, n)  # feasible: meets every row, inside the box
+    a = rng.normal(size=(m, n))
+    b = a @ x0 - rng.uniform(1.0, 30.0, m)  # most rows far from x0
+    b[:3] = a[:3] @ x0 - rng.uniform(0.0, 0.2, 3)
+    u_des = x0 - 3.0 * a[:3].sum(axis=0) / np.linalg.norm(a[:3].sum(axis=0))  # beyond them
+    return h, -h @ u_des, a, b, -np.full(n, 10.0), np.full(n, 10.0)
+
+
+@pytest.mark.parametrize('solver', QP_SOLVERS)
+def test_screened_qp_with_many_rows_is_the_whole_qps_optimum(solver: str) -> None:
+    """256 rows, few binding (screened with ProxQP): the exact optimum of all rows, to 1e-6."""
+    rng = np.random.default_rng(11)
+    qp = SafetyFilterQP(n=6, max_rows=256, settings=SafetyFilterSettings(qp_solver=solver))
+    worst, solved = 0.0, 0
+    for _ in range(40):
+        data = _many_rows(rng, 256)
+        result = qp.solve(*data)
+        assert result.status is FilterStatus.OPTIMAL
+        h, g, a, b, lower, upper = data
+        assert np.all(a @ result.u - b >= -1e-7)
+        worst = max(worst, float(np.max(np.abs(result.u - _exact(*data)))))
+        solved += result.solves > 0
+    assert worst <= 1e-6
+    assert solved >= 20  # rows did bind: the solver, screened or not, was needed
+
+
+def test_screening_adds_the_rows_its_first_answer_violates() -> None:
+    """Row 0 is the only one u_free violates; meeting it breaks row 1: a second round."""
+    m = SCREEN_MIN_ROWS + 3
+    a = np.zeros((m, 2))
+    b = np.full(m, -100.0)
+    a[0], b[0] = [1.0, 0.0], 1.0     # u0 ≥ 1 (u_free = 0 violates it)
+    a[1], b[1] = [-1.0, 1.0], -0.5   # u1 ≥ u0 − 0.5: met at u_free, broken by (1, 0)
+    a[2:, 0] = 1.0                   # far rows
+    qp = SafetyFilterQP(n=2, max_rows=m)
+    data = (np.eye(2), np.zeros(2), a, b, -np.full(2, 5.0), np.full(2, 5.0))
+    result = qp.solve(*data)
+    assert result.status is FilterStatus.OPTIMAL and result.solves == 2
+    np.testing.assert_allclose(result.u, _exact(*data), atol=1e-6)
+    np.testing.assert_allclose(result.u, [1.0, 0.5], atol=1e-6)
+
+
+@pytest.mark.parametrize('solver', QP_SOLVERS)
+def test_screened_relaxed_qp_equals_the_whole_relaxed_qp(solver: str, monkeypatch) -> None:
+    """Infeasible with 64 rows: the screened relaxed answer is the whole relaxed QP's."""
+    rng = np.random.default_rng(5)
+    settings = SafetyFilterSettings(qp_solver=solver)
+    data = list(_many_rows(rng, 64))
+    a, b = data[2], data[3]
+    a[11], b[11] = -a[10], 1.0 - b[10]  # a·u ≥ β and a·u ≤ β − 1: infeasible
+    screened = SafetyFilterQP(n=6, max_rows=64, settings=settings).solve(*data)
+    monkeypatch.setattr(safety_filter, 'SCREEN_MIN_ROWS', 10 ** 9)
+    whole = SafetyFilterQP(n=6, max_rows=64, settings=settings).solve(*data)
+    assert screened.status is whole.status is FilterStatus.RELAXED
+    # The relaxed QP's task is scaled down by 1e6: u only to ~1e-3 where the task sets it.
+    np.testing.assert_allclose(screened.u, whole.u, atol=1e-3)
+    np.testing.assert_allclose(screened.slack, whole.slack, atol=1e-6)
+    assert screened.slack[10] + screened.slack[11] > 0.5  # the contradiction is softened

@@ -100,7 +100,7 @@ class ArmSafetyFilterConfig:
                 raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: built every cycle, and a frozen __init__ costs 1 µs
 class ArmCommand:
     """One cycle's output of the filter.
 

@@ -281,33 +281,41 @@ class DistanceVelocityBarrier:
             obstacle_accelerations: (N, 3) m/s²; None for zero.
         """
         k, count = positions.shape[0], obstacle_positions.shape[0]
-        offset = positions[None] - obstacle_positions[:, None]            # (N, k, 3)
-        w = velocities[None] - obstacle_velocities[:, None]
+        # Component-major (3, N, k) arrays: a dot product over x, y, z is then a sum of three
+        # (N, k) planes; reducing a length-3 last axis is several times slower in numpy.
+        # Relative position, velocity and drift of every pair in one broadcast: (9, N, k).
+        robot = np.concatenate((positions, velocities, jdot_qdot), axis=1).T
         if obstacle_accelerations is None:
-            drift = jdot_qdot[None]
+            obstacle = np.concatenate((obstacle_positions, obstacle_velocities,
+                                       np.zeros_like(obstacle_positions)), axis=1).T
         else:
-            drift = jdot_qdot[None] - obstacle_accelerations[:, None]
-        rho = np.sqrt(np.add.reduce(offset * offset, axis=2))             # (N, k)
+            obstacle = np.concatenate((obstacle_positions, obstacle_velocities,
+                                       obstacle_accelerations), axis=1).T
+        relative = robot[:, None, :] - obstacle[:, :, None]
+        offset, w = relative[0:3], relative[3:6]
+        rho = np.sqrt(_dot3(offset, offset))                               # (N, k)
         close = None
         if rho.min() < _MIN_SEPARATION_M:  # coincident centres: direction +z (rare)
             close = rho < _MIN_SEPARATION_M
             safe_rho = np.where(close, 1.0, rho)
-            normal = np.where(close[..., None], np.array([0.0, 0.0, 1.0]),
-                              offset / safe_rho[..., None])
+            normal = offset / safe_rho
+            normal[:, close] = np.array([0.0, 0.0, 1.0])[:, None]
         else:
             safe_rho = rho
-            normal = offset / rho[..., None]
+            normal = offset / rho
         radius = self.radius_m  # a float or a 1-D array (__post_init__)
         if isinstance(radius, np.ndarray) and radius.size == k * count:
             radius = radius.reshape(count, k)
         d = rho - radius
-        d_dot = np.add.reduce(normal * w, axis=2)
-        curvature = (np.add.reduce(w * w, axis=2) - d_dot * d_dot) / safe_rho
+        d_dot = _dot3(normal, w)
+        curvature = (_dot3(w, w) - d_dot * d_dot) / safe_rho
         if close is not None:
             curvature = np.where(close, 0.0, curvature)
-        d_ddot_drift = np.add.reduce(normal * drift, axis=2) + curvature
+        d_ddot_drift = _dot3(normal, relative[6:9]) + curvature
         n = jacobians.shape[2]
-        d_ddot_gain = np.matmul(normal[:, :, None, :], jacobians).reshape(count * k, n)
+        # n̂ᵀJ of every pair as k stacked (N, 3) @ (3, n) products, then in row order j·k + i.
+        d_ddot_gain = np.matmul(normal.transpose(2, 1, 0), jacobians).transpose(
+            1, 0, 2).reshape(count * k, n)
         # ḋ ≤ 0 (approaching): h = d − ḋ²/(2a_max), scale = −ḋ/a_max; else h = d, scale = 0.
         closing = np.minimum(d_dot, 0.0)
         scale = closing * (-1.0 / self.a_max)
@@ -316,6 +324,11 @@ class DistanceVelocityBarrier:
         lg = scale.reshape(-1, 1) * d_ddot_gain
         return BarrierRows(h.ravel(), lg, lf.ravel(), d.ravel(), escape_lg=d_ddot_gain,
                            escape_lf=d_ddot_drift.ravel())
+
+
+def _dot3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Return Σ_c x[c] y[c] of two component-major (3, ...) arrays."""
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from typing import Callable
 import numpy as np
 import proxsuite
 from numpy.typing import ArrayLike
+from scipy.linalg.lapack import dposv as _cholesky_solve
 
 from cbf_safety.core.errors import ConfigError
 
@@ -51,6 +52,11 @@ ITERATION_CAP_NOTE = 'iteration cap reached; the feasible answer is used'
 
 #: The QP solvers the filter can use (``SafetyFilterSettings.qp_solver``).
 QP_SOLVERS = ('proxqp', 'daqp')
+
+
+def _within(residual: np.ndarray, scale: np.ndarray, tol: float) -> bool:
+    """Whether ‖residual‖ ≤ tol·(1 + ‖scale‖) (False when either is not finite)."""
+    return bool(np.vdot(residual, residual) <= tol * tol * (1.0 + np.vdot(scale, scale)))
 
 
 class FilterStatus(enum.Enum):
@@ -98,7 +104,7 @@ class SafetyFilterSettings:
             raise ConfigError(f'max_iter must be >= 1, got {self.max_iter!r}')
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: built every cycle, and a frozen __init__ costs 1 µs
 class FilterResult:
     """What one call of the filter returns.
 
@@ -109,8 +115,10 @@ class FilterResult:
         active_rows: indices of the CBF rows that hold with equality (binding).
         slack: (m,) slack of the relaxed QP (zeros otherwise).
         max_violation: largest violation of a CBF row by u (0 when all hold).
-        iterations: ProxQP iterations of the accepted solve.
+        iterations: solver iterations of this call (all its solves).
         reason: why the filter fell back, empty when OPTIMAL.
+        solves: QP solves of this call: 0 when the unconstrained minimiser was the answer,
+            more than 1 for a screened QP's rounds and the relaxed QP.
     """
 
     u: np.ndarray
@@ -121,6 +129,7 @@ class FilterResult:
     max_violation: float
     iterations: int
     reason: str = ''
+    solves: int = 0
 
 
 _WARM = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
@@ -237,12 +246,70 @@ _DAQP_INF = 1e30  # DAQP's "no bound"
 _DAQP_INFEASIBLE = -1
 
 
+#: Fewer CBF rows than this are always solved whole (screening would not pay).
+SCREEN_MIN_ROWS = 9
+#: Rounds of adding violated rows to a screened QP before the whole QP is solved.
+SCREEN_ROUNDS = 3
+#: The smallest padded problem of a screened solve.
+_MIN_CAPACITY = 8
+
+
+class _Workspace:
+    """The solver problems for up to ``rows`` CBF rows: the QP and its relaxed form.
+
+    Fewer rows are padded with inactive ones (0·u ≥ −inf); each problem keeps its own warm
+    start.
+    """
+
+    def __init__(self, backend: type, n: int, rows: int, settings: SafetyFilterSettings
+                 ) -> None:
+        self.rows = rows
+        self.main = backend(n, rows, settings)
+        self.relaxed = backend(n + rows, rows, settings)
+        self.c = np.zeros((rows, n))
+        self.lower_c = np.full(rows, -_INF)
+        self.used = rows
+        self.h_relaxed = np.zeros((n + rows, n + rows))
+        self.g_relaxed = np.zeros(n + rows)
+        self.c_relaxed = np.zeros((rows, n + rows))
+        self.c_relaxed[:, n:] = np.eye(rows)
+        self.lower_relaxed = np.zeros(n + rows)
+        self.upper_relaxed = np.full(n + rows, _INF)
+
+    def load(self, a: np.ndarray, b: np.ndarray) -> None:
+        """Put the rows A u ≥ b into the padded problem data."""
+        m = a.shape[0]
+        self.c[:m] = a
+        self.lower_c[:m] = b
+        if m != self.used:  # rows beyond m: inactive
+            self.c[m:] = 0.0
+            self.lower_c[m:] = -_INF
+            self.used = m
+
+    def reset(self) -> None:
+        """Forget both warm starts."""
+        self.main.reset()
+        self.relaxed.reset()
+
+
 class SafetyFilterQP:
     """The safety filter: argmin ½uᵀHu + gᵀu s.t. A u ≥ b, lower ≤ u ≤ upper, with fallbacks.
 
-    The ProxQP problems are built once for ``n`` inputs and up to ``max_rows`` CBF rows (fewer
-    rows are padded with inactive ones, more grow the problem once) and warm-started from the
-    previous solution on every call.
+    The solver problems are built once, for ``n`` inputs and up to ``max_rows`` CBF rows (more
+    rows grow them once), and warm-started from the previous solution on every call. Three
+    exact shortcuts keep the common cycles cheap:
+
+    - when the unconstrained minimiser −H⁻¹g meets every row and bound it is the answer, and
+      no solver runs (most cycles: nothing binds);
+    - with ProxQP and many rows the QP is *screened*: solved on the rows the unconstrained
+      minimiser violates, then checked against all rows, the violated ones added and solved
+      again (at most :data:`SCREEN_ROUNDS` times, then whole). Dropping rows only enlarges
+      the feasible set, so an answer that meets every row is the whole QP's optimum, and an
+      infeasible screened QP proves the whole one infeasible. ProxQP's iterations touch every
+      row (measured at 256 rows: 320 µs median whole, 150 µs screened); DAQP's active set
+      touches only the rows it adds, so it gets the whole QP;
+    - the relaxed QP of the fallback is screened the same way for both solvers: a row left out
+      needs no slack when the answer meets it (its slack would be 0), so the answer is exact.
     """
 
     def __init__(self, n: int, max_rows: int, settings: SafetyFilterSettings | None = None
@@ -251,32 +318,34 @@ class SafetyFilterQP:
             raise ConfigError(f'need n >= 1 inputs and max_rows >= 0, got {n}, {max_rows}')
         self.n = int(n)
         self.settings = settings or SafetyFilterSettings()
+        self._backend = _BACKENDS[self.settings.qp_solver]
+        self._solves = 0
+        self._proxqp = self._backend is _ProxQP
+        self._workspaces: dict[int, _Workspace] = {}
         self._allocate(max(int(max_rows), 1))
 
     def _allocate(self, m: int) -> None:
-        n = self.n
         self.max_rows = m
-        backend = _BACKENDS[self.settings.qp_solver]
-        self._proxqp = backend is _ProxQP
-        self._main = backend(n, m, self.settings)
-        self._relaxed = backend(n + m, m, self.settings)
-        self._rows = m
-        self._c = np.zeros((m, n))
-        self._l = np.full(m, -_INF)
-        self._margin = np.zeros(m + 2 * n)
+        self._margin = np.zeros(m + 2 * self.n)
         self._zeros = np.zeros(m)
         self._zeros.setflags(write=False)  # the slack of every OPTIMAL result, shared
-        self._h_relaxed = np.zeros((n + m, n + m))
-        self._g_relaxed = np.zeros(n + m)
-        self._c_relaxed = np.zeros((m, n + m))
-        self._c_relaxed[:, n:] = np.eye(m)
-        self._lower_relaxed = np.zeros(n + m)
-        self._upper_relaxed = np.full(n + m, _INF)
+        self._workspace(m)
+
+    def _workspace(self, rows: int) -> _Workspace:
+        """Return the padded problems for ``rows`` rows: the whole size, or a power of two."""
+        capacity = self.max_rows
+        if rows < capacity:
+            capacity = min(max(_MIN_CAPACITY, 1 << max(rows - 1, 0).bit_length()), capacity)
+        workspace = self._workspaces.get(capacity)
+        if workspace is None:
+            workspace = self._workspaces[capacity] = _Workspace(self._backend, self.n,
+                                                                capacity, self.settings)
+        return workspace
 
     def reset(self) -> None:
         """Drop the warm starts (e.g. after the robot was stopped for a while)."""
-        self._main.reset()
-        self._relaxed.reset()
+        for workspace in self._workspaces.values():
+            workspace.reset()
 
     def solve(self, hessian: ArrayLike, gradient: ArrayLike, a: ArrayLike, b: ArrayLike,
               lower: ArrayLike, upper: ArrayLike,
@@ -301,11 +370,10 @@ class SafetyFilterQP:
             The command and how it was obtained; ``u`` is finite and within the box.
         """
         start = time.perf_counter()
+        self._solves = 0
         n = self.n
         lower = np.asarray(lower, dtype=float).reshape(n)
         upper = np.asarray(upper, dtype=float).reshape(n)
-        if (lower > upper).any():
-            raise ConfigError('the box of the safety filter is empty (lower > upper)')
         a = np.asarray(a, dtype=float).reshape(-1, n)
         b = np.asarray(b, dtype=float).reshape(-1)
         m = a.shape[0]
@@ -320,20 +388,27 @@ class SafetyFilterQP:
                              + vdot(lower, lower) + vdot(upper, upper)):
             return self._stop(stop, lower, upper, a, b, start, 'non-finite QP data')
 
-        self._c[:m] = a
-        self._l[:m] = b
-        if m != self._rows:  # rows beyond m: inactive (0·u ≥ −inf)
-            self._c[m:] = 0.0
-            self._l[m:] = -_INF
-            self._rows = m
+        # Most cycles nothing binds (measured on the experiment: 83-92 % of the QPs at m ≤ 8):
+        # then the unconstrained minimiser −H⁻¹g, when it meets every row and bound, is the
+        # QP's exact optimum, found without calling the solver.
+        free = self._unconstrained(h, g)
+        candidates = None  # rows to screen with: those the free minimiser violates
+        if free is not None:
+            if self._check(free, a, b, lower, upper) <= 0.0:  # (then lower ≤ upper, too)
+                return self._result(free, FilterStatus.OPTIMAL, self._margin[:m], b,
+                                    self._zeros[:m], 0, start)
+            if m >= SCREEN_MIN_ROWS:
+                candidates = np.flatnonzero(self._margin[:m] < 0.0)
+        if (lower > upper).any():
+            raise ConfigError('the box of the safety filter is empty (lower > upper)')
+
         # ProxQP runs to its iteration cap on an infeasible QP: a row that no input in the
         # box can meet is caught first, in O(mn). DAQP proves infeasibility itself, quickly.
-        hopeless = self._proxqp and self._hopeless(a, b, lower, upper)
-        if hopeless:
+        if self._proxqp and self._hopeless(a, b, lower, upper):
             reason = self._hopeless_reason(a, b, lower, upper)
         else:
-            x, solved, iterations = self._main.solve(h, g, self._c, self._l, lower, upper)
-            violation = self._check(x, a, b, lower, upper)
+            x, solved, iterations, violation = self._solve_main(
+                h, g, a, b, lower, upper, candidates if self._proxqp else None)
             if violation <= self.settings.feasibility_tol:
                 # Solved, or stopped at the iteration cap at a point that meets every row and
                 # bound (measured: ProxQP did, 1e-9 short of its dual tolerance): a safe
@@ -345,19 +420,146 @@ class SafetyFilterQP:
                 reason = self._hopeless_reason(a, b, lower, upper) or 'QP infeasible'
             else:
                 reason = f'QP answer violates rows by {violation:.2e}'
-            self._main.reset()
 
+        a_soft, b_soft = a, b
         if relaxed_rows is not None:
-            a_soft = np.asarray(relaxed_rows[0], dtype=float).reshape(m, n)
-            b_soft = np.asarray(relaxed_rows[1], dtype=float).reshape(m)
-            if np.all(np.isfinite(a_soft)) and np.all(np.isfinite(b_soft)):
-                self._c[:m] = a_soft
-                self._l[:m] = b_soft
-        u, slack, iterations, ok = self._solve_relaxed(h, g, a, b, lower, upper)
+            a_rel = np.asarray(relaxed_rows[0], dtype=float).reshape(m, n)
+            b_rel = np.asarray(relaxed_rows[1], dtype=float).reshape(m)
+            if np.all(np.isfinite(a_rel)) and np.all(np.isfinite(b_rel)):
+                a_soft, b_soft = a_rel, b_rel
+        soft_candidates = None
+        if free is not None and m >= SCREEN_MIN_ROWS:
+            soft_candidates = np.flatnonzero(a_soft @ free < b_soft)
+        u, slack, iterations, ok = self._solve_relaxed(h, g, a_soft, b_soft, lower, upper,
+                                                       soft_candidates)
         if ok:
             return self._result(u, FilterStatus.RELAXED, a @ u - b, b, slack, iterations,
                                 start, reason)
         return self._stop(stop, lower, upper, a, b, start, reason + '; relaxed QP failed')
+
+    def _unconstrained(self, h: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+        """Return the unconstrained minimiser u = −H⁻¹g, or None when H is not definite.
+
+        If u meets every row and bound it is the QP's optimum (the objective is convex and u
+        is stationary).
+        """
+        _, u, info = _cholesky_solve(h, g)  # LAPACK dposv: H = LLᵀ, then u = H⁻¹g
+        if info != 0:  # H not positive definite
+            return None
+        np.negative(u, out=u)
+        # A nearly singular H gives an inaccurate u: accept it only when stationary.
+        residual = h @ u
+        residual += g
+        if not _within(residual, g, self.settings.feasibility_tol):
+            return None
+        return u
+
+    @staticmethod
+    def _grow(rows: np.ndarray, missing: np.ndarray, rounds: int) -> np.ndarray | None:
+        """Return the next row set of a screened solve: with the missing rows, or all (None)."""
+        return np.union1d(rows, missing) if rounds < SCREEN_ROUNDS else None
+
+    def _solve_main(self, h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray,
+                    lower: np.ndarray, upper: np.ndarray, candidates: np.ndarray | None
+                    ) -> tuple[np.ndarray, bool, int, float]:
+        """Solve the QP, screened on ``candidates`` when given.
+
+        Returns (x, solver said solved, iterations, largest violation of any row or bound),
+        with the margins of x in ``self._margin``.
+        """
+        m, tol = a.shape[0], self.settings.feasibility_tol
+        total, rounds, rows = 0, 0, candidates
+        while True:
+            rounds += 1
+            a_sel, b_sel = (a, b) if rows is None else (a[rows], b[rows])
+            workspace = self._workspace(a_sel.shape[0])
+            workspace.load(a_sel, b_sel)
+            x, solved, iterations = workspace.main.solve(h, g, workspace.c, workspace.lower_c,
+                                                         lower, upper)
+            self._solves += 1
+            total += iterations
+            violation = self._check(x, a, b, lower, upper)
+            if violation <= tol or rows is None:
+                break
+            if not solved:  # infeasible on fewer rows: infeasible on all of them
+                break
+            missing = np.flatnonzero(self._margin[:m] < -tol)
+            missing = missing[~np.isin(missing, rows)]
+            if not missing.size:  # the violated rows were in the QP: the solver's error
+                break
+            rows = self._grow(rows, missing, rounds)
+        if violation > tol:
+            workspace.main.reset()
+        return x, solved, total, violation
+
+    def _solve_relaxed(self, h: np.ndarray, g: np.ndarray, a_soft: np.ndarray,
+                       b_soft: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                       candidates: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray, int, bool]:
+        """Solve the relaxed QP on the soft rows A' u + s ≥ b', screened on ``candidates``.
+
+        Returns (u clipped into the box, slack per row in units of the row, iterations, ok).
+        """
+        m, tol = a_soft.shape[0], self.settings.feasibility_tol
+        total, rounds, rows = 0, 0, candidates
+        while True:
+            rounds += 1
+            a_sel, b_sel = (a_soft, b_soft) if rows is None else (a_soft[rows], b_soft[rows])
+            u, slack_sel, iterations, ok = self._relaxed_once(h, g, a_sel, b_sel, lower, upper)
+            total += iterations
+            if not ok or rows is None:
+                break
+            missing = np.flatnonzero(a_soft @ u - b_soft < -tol)
+            missing = missing[~np.isin(missing, rows)]
+            if not missing.size:
+                break
+            rows = self._grow(rows, missing, rounds)
+        if rows is None:
+            return u, slack_sel, total, ok
+        slack = np.zeros(m)
+        slack[rows] = slack_sel
+        return u, slack, total, ok
+
+    def _relaxed_once(self, h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray,
+                      lower: np.ndarray, upper: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, int, bool]:
+        n, m = self.n, a.shape[0]
+        workspace = self._workspace(m)
+        workspace.load(a, b)
+        rows = workspace.rows
+        # Slack first, task a distant second: the task is scaled *down* (rather than the slack
+        # up) so the objective stays of order ‖s‖² and ProxQP's duality-gap test stays usable.
+        # The task's scale is its Hessian's, or, for a (nearly) linear task, a thousandth of
+        # its gradient's: a zero H must not blow the linear term up by 1e12 (ProxQP then
+        # fails the relaxed QP outright).
+        reference = max(float(np.abs(np.diag(h)).max()), 1e-3 * float(np.abs(g).max()), 1e-12)
+        task_scale = 1.0 / (reference * self.settings.slack_weight)
+        hr, gr = workspace.h_relaxed, workspace.g_relaxed
+        hr[:n, :n] = h * task_scale
+        hr[n:, n:] = 0.0
+        hr[range(n, n + rows), range(n, n + rows)] = 1.0
+        gr[:n] = g * task_scale
+        gr[n:] = self.settings.slack_linear_weight / self.settings.slack_weight
+        # Each softened row is scaled to unit norm, so every slack is in units of u: a row
+        # with a small gain (a barrier near its boundary) is not the cheap one to break.
+        norms = np.linalg.norm(workspace.c, axis=1)
+        row_scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
+        workspace.c_relaxed[:, :n] = workspace.c * row_scale[:, None]
+        lower_c = np.where(workspace.lower_c > -_INF, workspace.lower_c * row_scale, -_INF)
+        workspace.lower_relaxed[:n] = lower
+        workspace.upper_relaxed[:n] = upper
+        x, solved, iterations = workspace.relaxed.solve(
+            hr, gr, workspace.c_relaxed, lower_c, workspace.lower_relaxed,
+            workspace.upper_relaxed)
+        self._solves += 1
+        u, slack = x[:n], np.maximum(x[n:n + m], 0.0) / row_scale[:m]
+        # The rows are soft here: any finite answer, clipped into the box, is a valid command,
+        # even one the solver did not certify (ProxQP at its iteration cap may sit slightly
+        # outside the box); it is never worse than the stop.
+        ok = bool(np.all(np.isfinite(x)))
+        if not ok:
+            workspace.relaxed.reset()
+        return np.clip(u, lower, upper), slack, iterations, ok
 
     def _hopeless(self, a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
                   ) -> bool:
@@ -372,42 +574,6 @@ class SafetyFilterQP:
         if hopeless.size:
             return f'QP infeasible: row {int(hopeless[0])} cannot be met within the limits'
         return ''
-
-    def _solve_relaxed(self, h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray,
-                       lower: np.ndarray, upper: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, int, bool]:
-        n, m = self.n, a.shape[0]
-        # Slack first, task a distant second: the task is scaled *down* (rather than the slack
-        # up) so the objective stays of order ‖s‖² and ProxQP's duality-gap test stays usable.
-        # The task's scale is its Hessian's, or, for a (nearly) linear task, a thousandth of
-        # its gradient's: a zero H must not blow the linear term up by 1e12 (ProxQP then
-        # fails the relaxed QP outright).
-        reference = max(float(np.abs(np.diag(h)).max()), 1e-3 * float(np.abs(g).max()), 1e-12)
-        task_scale = 1.0 / (reference * self.settings.slack_weight)
-        hr, gr = self._h_relaxed, self._g_relaxed
-        hr[:n, :n] = h * task_scale
-        hr[n:, n:] = 0.0
-        hr[range(n, n + self.max_rows), range(n, n + self.max_rows)] = 1.0
-        gr[:n] = g * task_scale
-        gr[n:] = self.settings.slack_linear_weight / self.settings.slack_weight
-        # Each softened row is scaled to unit norm, so every slack is in units of u: a row
-        # with a small gain (a barrier near its boundary) is not the cheap one to break.
-        norms = np.linalg.norm(self._c, axis=1)
-        row_scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-12), 1.0)
-        self._c_relaxed[:, :n] = self._c * row_scale[:, None]
-        lower_c = np.where(self._l > -_INF, self._l * row_scale, -_INF)
-        self._lower_relaxed[:n] = lower
-        self._upper_relaxed[:n] = upper
-        x, solved, iterations = self._relaxed.solve(hr, gr, self._c_relaxed, lower_c,
-                                                    self._lower_relaxed, self._upper_relaxed)
-        u, slack = x[:n], np.maximum(x[n:n + m], 0.0) / row_scale[:m]
-        # The rows are soft here: any finite answer, clipped into the box, is a valid command,
-        # even one the solver did not certify (ProxQP at its iteration cap may sit slightly
-        # outside the box); it is never worse than the stop.
-        ok = bool(np.all(np.isfinite(x)))
-        if not ok:
-            self._relaxed.reset()
-        return np.clip(u, lower, upper), slack, iterations, ok
 
     def _stop(self, stop: ArrayLike | Callable[[], ArrayLike] | None, lower: np.ndarray,
               upper: np.ndarray, a: np.ndarray, b: np.ndarray, start: float, reason: str
@@ -441,8 +607,7 @@ class SafetyFilterQP:
         worst = -float(margin[:m + 2 * n].min())  # NaN when u is not finite
         return worst if worst == worst else math.inf
 
-    @staticmethod
-    def _result(u: np.ndarray, status: FilterStatus, residual: np.ndarray, b: np.ndarray,
+    def _result(self, u: np.ndarray, status: FilterStatus, residual: np.ndarray, b: np.ndarray,
                 slack: np.ndarray, iterations: int, start: float, reason: str = ''
                 ) -> FilterResult:
         if residual.shape[0]:
@@ -457,4 +622,5 @@ class SafetyFilterQP:
             active, violation = _NONE_ACTIVE, 0.0
         return FilterResult(u=u, status=status, solve_time_s=time.perf_counter() - start,
                             active_rows=active, slack=slack, max_violation=violation,
-                            iterations=iterations, reason=reason)
+                            iterations=iterations, reason=reason,
+                            solves=self._solves)
