@@ -333,3 +333,34 @@ def test_snapshot_rejects_wrong_shapes_and_nan() -> None:
         model.snapshot(np.zeros(5), np.zeros(6))
     with pytest.raises(BadInputError, match='v'):
         model.snapshot(np.zeros(6), np.full(6, np.nan))
+
+
+def test_a_repeated_state_reuses_the_snapshot_and_a_new_one_recomputes(robot: RobotModel
+                                                                       ) -> None:
+    """The same (q, v) twice gives the same numbers; any change, even one ulp, recomputes."""
+    rng = np.random.default_rng(7)
+    q, v = _random_q(robot, rng), rng.normal(size=6)
+    expected = robot.snapshot(q, v)
+    reference = {name: getattr(expected, name).copy()
+                 for name in ('positions', 'jacobians', 'jdot_qdot')}
+    q2 = q.copy()
+    q2[2] = np.nextafter(q2[2], np.inf) + 0.3
+    moved = robot.snapshot(q2, v).positions.copy()
+    assert not np.allclose(moved, reference['positions'])
+    again = robot.snapshot(q.copy(), v.copy())  # equal values in other arrays
+    for name, value in reference.items():
+        np.testing.assert_array_equal(getattr(again, name), value)
+    q2[:] = q
+    np.testing.assert_array_equal(robot.snapshot(q2, v).positions, reference['positions'])
+
+
+def test_positions_are_the_snapshots_without_jacobians(robot: RobotModel) -> None:
+    """positions(q): the control points and task frame of snapshot(q, ·), as new arrays."""
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        q = _random_q(robot, rng)
+        points, task = robot.positions(q)
+        snap = robot.snapshot(q, rng.normal(size=6))
+        np.testing.assert_allclose(points, snap.positions, atol=1e-12)
+        np.testing.assert_allclose(task, snap.task_position, atol=1e-12)
+        assert points is not snap.positions

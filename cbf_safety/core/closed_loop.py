@@ -223,11 +223,12 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         log.q_cmd[i], log.v_cmd[i], log.q_actual[i] = command.q, command.v, q_meas
         log.v_actual[i] = v_meas
 
-        log.flange_cmd[i] = robot.snapshot(command.q, command.v).task_position
-        actual = robot.snapshot(q_meas, v_meas)
-        log.flange_actual[i] = actual.task_position
-        log.line_deviation[i] = task.line_distance(actual.task_position)
-        centre = np.linalg.norm(actual.positions - log.obstacle_recorded[i], axis=1)
+        # Positions only (no Jacobians) for the report: the command's flange, the measured arm.
+        log.flange_cmd[i] = robot.positions(command.q)[1]
+        points, flange = robot.positions(q_meas)
+        log.flange_actual[i] = flange
+        log.line_deviation[i] = task.line_distance(flange)
+        centre = np.linalg.norm(points - log.obstacle_recorded[i], axis=1)
         log.distance_actual[i] = centre - radii
         if progress is not None and (i % 250 == 0 or i == c - 1):
             progress(i + 1, c)

@@ -208,7 +208,7 @@ class DelayPredictor:
         if not (p.shape == v.shape == a.shape):
             raise ValueError(f'position, velocity and acceleration shapes differ: '
                              f'{p.shape}, {v.shape}, {a.shape}')
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a))
+        if not (np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(a).all()
                 and math.isfinite(stamp_s) and math.isfinite(target_stamp_s)):
             raise ValueError('obstacle estimate or stamps have a non-finite value')
         h = min(max(float(target_stamp_s) - float(stamp_s), 0.0), self._config.max_horizon_s)
@@ -220,7 +220,7 @@ class DelayPredictor:
         x = np.asarray(value, dtype=float)
         if x.shape != (self._n,):
             raise ValueError(f'{name} must have shape ({self._n},), got {x.shape}')
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f'{name} has a non-finite entry: {x}')
         return x
 

@@ -17,6 +17,8 @@ the robot was stopped for stale data).
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,7 +74,7 @@ class LineTaskConfig:
             if not np.isfinite(value) or value <= 0.0:
                 raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
 
-    @property
+    @functools.cached_property
     def length_m(self) -> float:
         """Length of the line, m."""
         return float(np.linalg.norm(self.line_end - self.line_start))

@@ -115,7 +115,7 @@ class ObstacleTracker:
                now_s: float | None) -> str | None:
         cfg = self.config
         p = np.asarray(position, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)) or not np.isfinite(stamp_s):
+        if p.shape != (3,) or not np.isfinite(p).all() or not np.isfinite(stamp_s):
             return 'non_finite'
         if float(np.linalg.norm(p)) > cfg.workspace_radius_m:
             return 'out_of_workspace'

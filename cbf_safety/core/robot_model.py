@@ -246,6 +246,7 @@ class RobotModel:
             self._snapshot.task_jacobian = np.zeros((6, self.n))
             self._snapshot.task_jdot_qdot = np.zeros(6)
         self._zero_acc = np.zeros(self.n)
+        self._snapshot_key = b''
 
     @staticmethod
     def _existing_frame(model: pin.Model, name: str, path: Path, urdf_frames: list[str],
@@ -305,6 +306,12 @@ class RobotModel:
         q = self._vector(q, 'q')
         v = self._vector(v, 'v')
         model, data, snap = self.model, self.data, self._snapshot
+        # The same state as the last call (e.g. the task and the filter of one cycle): the
+        # arrays already hold it. Compared bit for bit, so only an exact repeat is reused.
+        key = q.tobytes() + v.tobytes()
+        if key == self._snapshot_key:
+            return snap
+        self._snapshot_key = key
         pin.forwardKinematics(model, data, q, v, self._zero_acc)
         pin.computeJointJacobians(model, data)
         pin.updateFramePlacements(model, data)
@@ -326,6 +333,31 @@ class RobotModel:
             snap.task_jacobian[:] = jacobian(model, data, fid, world)
             snap.task_jdot_qdot[:] = acceleration(model, data, fid, world).vector
         return snap
+
+    def positions(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Return the control points' and the task frame's world positions [m] at ``q``.
+
+        Forward kinematics of positions only (no Jacobians): for reporting, e.g. the
+        distance of the measured arm to an obstacle. Does not touch :meth:`snapshot`'s data.
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+
+        Returns:
+            New arrays: (k, 3) control-point positions, and the (3,) task-frame position
+            (None without a task frame).
+        """
+        q = self._vector(q, 'q')
+        model, data = self.model, self._aux_data
+        pin.forwardKinematics(model, data, q)
+        placement = pin.updateFramePlacement
+        points = np.empty((len(self._cp_frame_ids), 3))
+        for i, fid in enumerate(self._cp_frame_ids):
+            points[i] = placement(model, data, fid).translation
+        task = None
+        if self._task_id is not None:
+            task = placement(model, data, self._task_id).translation.copy()
+        return points, task
 
     def frame_position(self, q: np.ndarray, frame: str) -> np.ndarray:
         """Return the world position [m] of a URDF frame or control point at ``q``.

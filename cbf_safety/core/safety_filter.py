@@ -425,7 +425,7 @@ class SafetyFilterQP:
         if relaxed_rows is not None:
             a_rel = np.asarray(relaxed_rows[0], dtype=float).reshape(m, n)
             b_rel = np.asarray(relaxed_rows[1], dtype=float).reshape(m)
-            if np.all(np.isfinite(a_rel)) and np.all(np.isfinite(b_rel)):
+            if np.isfinite(a_rel).all() and np.isfinite(b_rel).all():
                 a_soft, b_soft = a_rel, b_rel
         soft_candidates = None
         if free is not None and m >= SCREEN_MIN_ROWS:
@@ -556,7 +556,7 @@ class SafetyFilterQP:
         # The rows are soft here: any finite answer, clipped into the box, is a valid command,
         # even one the solver did not certify (ProxQP at its iteration cap may sit slightly
         # outside the box); it is never worse than the stop.
-        ok = bool(np.all(np.isfinite(x)))
+        ok = bool(np.isfinite(x).all())
         if not ok:
             workspace.relaxed.reset()
         return np.clip(u, lower, upper), slack, iterations, ok

@@ -160,7 +160,7 @@ class SavitzkyGolayDifferentiator:
         x = np.asarray(sample, dtype=float)
         if x.shape != (self._dim,):
             raise ValueError(f'sample must have shape ({self._dim},), got {x.shape}')
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f'sample has a non-finite entry: {x}')
 
         w = self._window

@@ -31,7 +31,7 @@ def _vector(value: ArrayLike, n: int, name: str) -> np.ndarray:
     x = np.array(value, dtype=float)
     if x.shape != (n,):
         raise ValueError(f'{name} must have shape ({n},), got {x.shape}')
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise ValueError(f'{name} has a non-finite entry: {x}')
     return x
 
@@ -301,7 +301,7 @@ class DynamicRobot:
                 tau += self._model.gravity(q)
             v = v + h * self._model.forward_dynamics(q, v, tau)
             q = q + h * v
-            if not (np.all(np.isfinite(v)) and np.all(np.isfinite(q))):
+            if not (np.isfinite(v).all() and np.isfinite(q).all()):
                 raise FloatingPointError(
                     f'simulation diverged (|v| = {np.linalg.norm(v):.3g}): reduce substep_s '
                     f'or k_vel')
