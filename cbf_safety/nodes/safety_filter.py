@@ -28,6 +28,19 @@ clock, and ``step_time_us`` (largest whole filter step). ``/safety_filter/marker
 shows the control-point spheres coloured by h, the obstacle now and the predicted obstacle
 the filter used.
 
+``/safety_filter/timing`` (``sensor_msgs/TimeReference``, one per command, published right
+after it) says which obstacle data each command used: ``header.stamp`` is the command's own
+stamp (that of the ``/joint_command`` just sent, the start of the cycle on the node clock),
+``time_ref`` the ``header.stamp`` of the motion-capture sample behind the obstacle estimate
+the cycle used, ``source`` ``'mocap'``; a cycle that used no estimate (stale data, waiting)
+has ``time_ref`` 0 and ``source`` ``'none'``. The delay predictor stamps its prediction with
+the time it refers to (t + τ), so the sample is found through the tracker's
+``/obstacle/state`` (stamped with the sample's time), which the node also subscribes to for
+this: the prediction carries the tracker's acceleration over unchanged (its velocity, under
+constant-velocity prediction), which identifies the estimate it was made from.
+``cbf_safety bench`` measures the mocap-to-command latency and the missed deadlines from
+this topic.
+
 ``gamma`` and the other filter parameters not marked read-only can be set while running;
 a value the core refuses is refused with its reason and the old value kept.
 """
@@ -35,15 +48,17 @@ a value the core refuses is refused with its reason and the old value kept.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
@@ -70,6 +85,33 @@ CARRY_LIMIT_S = 0.03
 
 Older ones are held and moved on at constant velocity instead (see
 :meth:`SafetyFilterNode._obstacles_at`)."""
+
+SOURCE_HISTORY = 32
+"""Tracker estimates kept to find the sample behind a prediction (0.32 s of 100 Hz mocap)."""
+
+MotionKey = tuple[tuple[float, ...], tuple[float, ...]]
+"""Velocities and accelerations of an obstacle message, flattened (see :func:`motion_key`)."""
+
+
+def motion_key(msg: MultiDOFJointTrajectory) -> MotionKey:
+    """Return the velocities and accelerations of an obstacle message as flat float tuples."""
+    point = msg.points[0]
+    return (tuple(c for t in point.velocities for c in (t.linear.x, t.linear.y, t.linear.z)),
+            tuple(c for t in point.accelerations
+                  for c in (t.linear.x, t.linear.y, t.linear.z)))
+
+
+def made_from(prediction: MotionKey, estimate: MotionKey) -> bool:
+    """Return True when a ``/predicted/obstacle_state`` was predicted from this estimate.
+
+    The predictor passes the acceleration through unchanged (constant acceleration:
+    ``(p + v h + a h²/2, v + a h, a)``) or, under constant velocity, the velocity
+    (``(p + v h, v, 0)``); doubles cross DDS bit for bit, so equality identifies the estimate.
+    """
+    velocity, acceleration = prediction
+    return ((acceleration == estimate[1] and any(acceleration))
+            or velocity == estimate[0])
+
 
 H_GREEN_M = 0.3
 """Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
@@ -147,6 +189,14 @@ class SafetyFilterNode(Node):
                                                      STATE_QOS)
         self.markers_pub = self.create_publisher(MarkerArray, '/safety_filter/markers',
                                                  STATE_QOS)
+        self.timing_pub = self.create_publisher(TimeReference, '/safety_filter/timing',
+                                                STATE_QOS)
+        # Stamps of the tracker's estimates, to find the sample behind each prediction.
+        self._estimates: deque[tuple[TimeMsg, MotionKey]] = deque(maxlen=SOURCE_HISTORY)
+        self._prediction_key: MotionKey | None = None  # its sample not found yet
+        self.obstacle_sample: TimeMsg | None = None  # stamp of the sample behind obstacles
+        self.create_subscription(MultiDOFJointTrajectory, '/obstacle/state', self._on_estimate,
+                                 STATE_QOS)
         self.create_subscription(JointState, '/predicted/joint_states', self._on_joint_state,
                                  STATE_QOS)
         self.create_subscription(MultiDOFJointTrajectory, '/predicted/obstacle_state',
@@ -195,6 +245,27 @@ class SafetyFilterNode(Node):
         except ValueError as err:
             self.get_logger().warn(f'/predicted/obstacle_state ignored: {err}',
                                    throttle_duration_sec=5.0)
+            return
+        self._prediction_key = motion_key(msg)
+        self.obstacle_sample = None
+        self._find_sample()
+
+    def _on_estimate(self, msg: MultiDOFJointTrajectory) -> None:
+        """Keep the stamp of a tracker estimate (only for ``/safety_filter/timing``)."""
+        if msg.points:
+            self._estimates.append((msg.header.stamp, motion_key(msg)))
+            if self._prediction_key is not None:
+                self._find_sample()
+
+    def _find_sample(self) -> None:
+        """Set :attr:`obstacle_sample` from the newest estimate the prediction was made from."""
+        key = self._prediction_key
+        assert key is not None
+        for stamp, estimate in reversed(self._estimates):
+            if made_from(key, estimate):
+                self.obstacle_sample = stamp
+                self._prediction_key = None
+                return
 
     def _on_nominal(self, msg: AccelStamped) -> None:
         a = msg.accel
@@ -255,7 +326,16 @@ class SafetyFilterNode(Node):
         self.last_command_stamp = now
         self.last_command = command
         self.cycles += 1
-        self.command_pub.publish(joint_state_msg(now, self.joint_names, command.q, command.v))
+        command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
+        self.command_pub.publish(command_msg)
+        timing = TimeReference()
+        timing.header.stamp = command_msg.header.stamp
+        sample = self.obstacle_sample if fallback != 'stale' else None
+        if sample is not None:
+            timing.time_ref, timing.source = sample, 'mocap'
+        else:
+            timing.source = 'none'
+        self.timing_pub.publish(timing)
         barrier = Float64MultiArray()
         barrier.layout.dim = [MultiArrayDimension(label=','.join(self.point_names),
                                                   size=len(self.point_names),
