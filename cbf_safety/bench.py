@@ -15,6 +15,11 @@ on a bundled bag, never on random matrices:
    solve, integration) on the recorded states, for 6 points × 1 obstacle and 8 × 32 (and
    every m of part 1, for the scaling plot).
 3. ``replay``: :func:`run_closed_loop` on the bag, as a multiple of real time.
+4. ``live``: the nodes over DDS (every node its own process, the bag played in real time)
+   with the filter's timer at 125 Hz, 500 Hz and 1 kHz, 30 s each: the latency from a
+   motion-capture sample to the first command that used it, the command period's jitter,
+   and the missed deadlines (:mod:`cbf_safety.bench_live` defines each). ``--quick``: 125 Hz
+   for 4 s. Where ROS cannot run, its rows say ``failed`` and why; the other parts stand.
 
 The obstacle points beyond the recorded box are copies of it at fixed offsets (a 0.15 m
 Fibonacci sphere around the box, moving with it), standing in for the tracked points of a
@@ -37,6 +42,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from cbf_safety import bench_live
 from cbf_safety.core import closed_loop
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ObstacleSet
 from cbf_safety.core.errors import BadInputError
@@ -649,6 +655,12 @@ def _add_ratios_and_targets(rows: list[dict[str, Any]]) -> None:
         if row['part'] == 'replay':
             row['target'] = f'≥ {REPLAY_TARGET:g}× real time'
             row['met'] = bool(row['x_realtime'] >= REPLAY_TARGET)
+        if row['part'] == 'live' and row['rate_hz'] in bench_live.TARGET_RATES_HZ:
+            limit = bench_live.latency_target_ms(row['rate_hz'])
+            latency, missed = row['latency_p99_ms'], row['missed_deadlines']
+            row['target'] = f'no missed deadline, latency p99 ≤ {limit:g} ms'
+            row['met'] = bool(row['status'] == 'ok' and missed == 0 and latency is not None
+                              and latency <= limit)
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -656,6 +668,10 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     head = (f"{'part':<12} {'solver':<16} {'m':>4} {'pts×obs':>7} {'median µs':>10} "
             f"{'p99 µs':>9} {'max µs':>9} {'ratio':>6} {'max error':>9} {'status':<8} target")
     lines = [head, '-' * len(head)]
+
+    def number(value: float | None, width: int, digits: int) -> str:
+        return f'{"—":>{width}}' if value is None else f'{value:>{width}.{digits}f}'
+
     for r in rows:
         error = '—' if r['max_error'] is None else f"{r['max_error']:.1e}"
         ratio = f"{r['ratio']:.2f}" if 'ratio' in r else ''
@@ -664,9 +680,18 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             target = ('met' if r['met'] else 'NOT met') + f" ({r['target']})"
         if r['part'] == 'replay':
             target = f"{r['x_realtime']:.1f}× real time; " + target
+        if r['part'] == 'live':
+            if r['status'] == 'failed':
+                measured = f"{r['rate_hz']:g} Hz: {r.get('error', 'failed')}"
+            else:
+                latency = r['latency_p99_ms']
+                measured = (f"{r['rate_hz']:g} Hz: {r['missed_deadlines']} missed, latency "
+                            f"p99 {'—' if latency is None else f'{latency:.1f}'} ms")
+            target = measured + ('; ' + target if target else '; no target')
         shape = f"{r['points']}×{r['obstacles']}"
-        lines.append(f"{r['part']:<12} {r['solver']:<16} {r['m']:>4} {shape:>7} "
-                     f"{r['median_us']:>10.1f} {r['p99_us']:>9.1f} {r['max_us']:>9.0f} "
+        lines.append(f"{r['part']:<12} {r['solver'] or '—':<16} {r['m']:>4} {shape:>7} "
+                     f"{number(r['median_us'], 10, 1)} {number(r['p99_us'], 9, 1)} "
+                     f"{number(r['max_us'], 9, 0)} "
                      f"{ratio:>6} {error:>9} {r['status']:<8} {target}")
     return '\n'.join(lines)
 
@@ -695,13 +720,16 @@ def plot_scaling(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def run_bench(quick: bool = False, out: Path | None = None,
-              sizes: tuple[int, ...] | None = None) -> dict[str, Any]:
+              sizes: tuple[int, ...] | None = None, live: bool = True) -> dict[str, Any]:
     """Run the benchmark, print the table, write the scaling plot; return the JSON content.
 
     Args:
         quick: fewer seconds of the bag and fewer instances (under a minute).
-        out: folder for the scaling plot; default a new one under ./runs/.
+        out: folder for the scaling plot and the live runs' logs; default a new one under
+            ./runs/.
         sizes: the m of part 1 (default all of :data:`QP_SHAPES`).
+        live: run part 4, the nodes over DDS (after the others, on an otherwise idle
+            bench process).
 
     Returns:
         ``{"machine": ..., "rows": [...], "plot": ...}`` as INTERFACES.md describes.
@@ -719,11 +747,13 @@ def run_bench(quick: bool = False, out: Path | None = None,
         if m is not None:
             rows.extend(bench_qp(m, qps[part], quick))
         rows.extend(bench_step(cycles[part], points, obstacles))
-    _add_ratios_and_targets(rows)
     if out is None:
         from cbf_safety.cli import default_out
         out = default_out('bench', 'quick' if quick else 'full')
     out.mkdir(parents=True, exist_ok=True)
+    if live:
+        rows.extend(bench_live.run_live_part(quick, out.resolve()))
+    _add_ratios_and_targets(rows)
     plot = plot_scaling(rows, out.resolve() / 'scaling.png')
     print(f'machine: {host}')
     print(format_table(rows))

@@ -173,10 +173,11 @@ def _bench(args: argparse.Namespace) -> int:
         from cbf_safety.bench import run_bench
     except ModuleNotFoundError:
         return _not_yet('bench')
-    report = run_bench(quick=args.quick)
+    report = run_bench(quick=args.quick, live=not args.no_live)
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + '\n')
-    return EXIT_OK
+    failed = any(row['part'] == 'live' and row['status'] == 'failed' for row in report['rows'])
+    return EXIT_FAILURE if failed else EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -224,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser('bench', help='the benchmark table')
     bench.add_argument('--json', type=Path, help='write the rows as JSON here')
     bench.add_argument('--quick', action='store_true', help='fewer samples (under a minute)')
+    bench.add_argument('--no-live', action='store_true',
+                       help='skip part 4, the nodes over DDS (where ROS cannot run)')
     bench.set_defaults(run=_bench)
     return parser
 

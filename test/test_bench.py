@@ -1,18 +1,21 @@
 """``cbf_safety bench``: the JSON contract, exactness on recorded QPs, the fast paths' maths.
 
-One ``bench --quick`` run (module fixture) feeds the checks on its output; no test asserts a
-time (the machines are shared and noisy).
+One ``bench --quick`` run (module fixture) feeds the checks on its output, the live part
+(nodes over DDS) included; no test asserts a time (the machines are shared and noisy). The
+live part's arithmetic is checked on a hand-made sequence.
 """
 
 import json
 import math
 import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cbf_safety import bench
+from cbf_safety import bench, bench_live
+from cbf_safety.bench_live import LiveSamples, live_statistics
 from cbf_safety.cli import main
 from cbf_safety.core.barriers import DistanceVelocityBarrier
 from cbf_safety.core.safety_filter import QP_SOLVERS, FilterStatus, SafetyFilterQP
@@ -47,7 +50,7 @@ def test_json_rows_have_the_interface_keys(report, capsys) -> None:
     assert report['rows']
     for row in report['rows']:
         assert ROW_KEYS <= row.keys(), row
-        assert row['part'] in ('qp', 'filter_step', 'replay')
+        assert row['part'] in ('qp', 'filter_step', 'replay', 'live')
         assert all(math.isfinite(row[k]) and row[k] > 0 for k in ('median_us', 'p99_us'))
         assert row['median_us'] <= row['p99_us'] <= row['max_us']
     replay = [r for r in report['rows'] if r['part'] == 'replay']
@@ -159,3 +162,130 @@ def test_stop_callable_is_called_only_for_the_stop() -> None:
     nan = qp.solve(np.eye(1), np.full(1, np.nan), np.ones((1, 1)), np.zeros(1), -np.ones(1),
                    np.ones(1), stop=stop)
     assert nan.status is FilterStatus.STOP and calls and nan.u[0] == 0.5
+
+
+# --------------------------------------------------------------------------- part 4, live
+
+
+def test_quick_live_row_measures_the_pipeline_over_dds(report) -> None:
+    """The live row: the interface keys, commands that used mocap samples, a target verdict.
+
+    A positive stamp latency shows the timing topic's ``time_ref`` is the mocap sample's
+    stamp (the predicted obstacle's stamp lies τ = 0.1 s after it: that would be negative).
+    """
+    live = [r for r in report['rows'] if r['part'] == 'live']
+    assert [r['rate_hz'] for r in live] == [rate for rate, _ in bench_live.QUICK]
+    row = live[0]
+    assert row['status'] == 'ok', row
+    assert row['solver'] == 'proxqp' and row['m'] == 5 and (row['points'], row['obstacles']) \
+        == (5, 1)
+    assert isinstance(row['missed_deadlines'], int) and row['missed_deadlines'] >= 0
+    assert math.isfinite(row['latency_p99_ms']) and row['latency_p99_ms'] > 0
+    assert row['commands'] > 0 and row['samples'] > 0  # the node published its timing
+    assert 0 < row['stamp_latency_median_ms'] <= row['latency_median_ms']
+    assert row['latency_median_ms'] <= row['latency_p99_ms'] <= row['latency_max_ms']
+    assert row['max_error'] is None
+    assert isinstance(row['met'], bool) and 'latency p99' in row['target']
+
+
+def test_no_node_outlives_the_live_part(report) -> None:
+    """Every node of the live run was stopped: none still runs with its parameter file."""
+    folder = Path(report['plot']).parent
+    param_files = sorted(folder.glob('live_*hz/parameters.yaml'))
+    assert param_files
+    for param_file in param_files:
+        found = subprocess.run(['pgrep', '-f', str(param_file)], capture_output=True,
+                               text=True)
+        assert found.stdout.strip() == '', found.stdout
+
+
+MS = 1_000_000  # ns
+T0 = 1_000_000_000_000
+
+
+def _hand_made() -> LiveSamples:
+    """125 Hz (8 ms): ticks 4, 7 and 8 without a command, the one at tick 3 4.8 ms late.
+
+    Samples A (used first by the opening command, so left out), B, C, D; B, A and D used
+    twice; one stale cycle; the command of tick 2 not received (its timing message is).
+    """
+    late_us = {0: 50, 1: 60, 2: 40, 3: 4800, 5: 50, 6: 70, 9: 55, 10: 45}
+    stamp = {k: T0 + k * 8 * MS + us * 1000 for k, us in late_us.items()}
+    a, b, c, d = T0 - 3 * MS, T0 + 10 * MS, T0 + 30 * MS, T0 + 70 * MS
+    refs = {0: a, 1: a, 2: b, 3: b, 5: c, 6: 0, 9: d, 10: d}
+    timing = [(stamp[k], refs[k], stamp[k] + 3 * MS // 2) for k in late_us]
+    commands = [(stamp[k], stamp[k] + MS) for k in late_us if k != 2]
+    return LiveSamples(timing=timing[::-1], commands=commands)  # any order
+
+
+def test_live_statistics_on_a_hand_made_sequence() -> None:
+    """Missed ticks, first-use latency (receipt and stamp), repeats, a lost command."""
+    stats = live_statistics(125.0, _hand_made())
+    assert stats['commands'] == 8 and stats['missed_deadlines'] == 3
+    assert stats['stale_cycles'] == 1 and stats['messages_lost'] == 1
+    assert stats['samples'] == 3  # B, C, D; A's first use may precede the window
+    # B: first used at tick 2 (16.04 ms), its command lost: the timing message's arrival
+    # (+1.5 ms); C at tick 5 (40.05 ms, +1 ms); D at tick 9 (72.055 ms, +1 ms).
+    assert stats['latency_median_ms'] == pytest.approx(16.04 + 1.5 - 10)
+    assert stats['latency_max_ms'] == pytest.approx(40.05 + 1 - 30)
+    assert stats['stamp_latency_median_ms'] == pytest.approx(16.04 - 10)
+    assert stats['stamp_latency_max_ms'] == pytest.approx(40.05 - 30)
+    # intervals 8.01, 7.98, 12.76, 11.25, 8.02, 23.985, 7.99 ms
+    assert stats['median_us'] == pytest.approx(8020)
+    assert stats['max_us'] == pytest.approx(23985)
+    assert stats['achieved_rate_hz'] == pytest.approx(7 / 79.995e-3)
+
+
+def test_live_statistics_counts_skipped_ticks_not_late_cycles() -> None:
+    """At 1 kHz: cycles up to 0.9 periods late cost nothing; a 3-period stall costs 2 ticks."""
+    rng = np.random.default_rng(3)
+    ticks = [k for k in range(2000) if k not in (700, 701)]
+    late = rng.uniform(0.0, 0.9, len(ticks)) ** 4  # mostly on time, a few nearly a period
+    late[0] = late[-1] = 0.01
+    stamps = [T0 + int((k + x) * MS) for k, x in zip(ticks, late)]
+    samples = LiveSamples(timing=[(s, 0, s) for s in stamps], commands=[])
+    stats = live_statistics(1000.0, samples)
+    assert stats['missed_deadlines'] == 2
+    assert stats['messages_lost'] == len(stamps)  # none received on /joint_command
+    assert stats['samples'] == 0 and stats['latency_p99_ms'] is None
+    assert stats['jitter_p99_us'] < 1000.0
+
+
+def test_live_statistics_without_commands() -> None:
+    """No command: no figures, no exception."""
+    stats = live_statistics(500.0, LiveSamples())
+    assert stats['commands'] == 0 and stats['missed_deadlines'] is None
+    assert stats['latency_p99_ms'] is None
+
+
+def test_a_failed_live_run_is_a_failed_row_not_a_crash(monkeypatch) -> None:
+    """A run that raises becomes a ``failed`` row with the reason, NOT met in the table."""
+    def broken(rate_hz, seconds, out=None):
+        raise RuntimeError('safety_filter exited (code 2): bad parameter')
+    monkeypatch.setattr(bench_live, 'bench_live', broken)
+    rows = bench_live.run_live_part(True)
+    assert [r['status'] for r in rows] == ['failed']
+    assert 'safety_filter exited' in rows[0]['error']
+    bench._add_ratios_and_targets(rows)
+    assert rows[0]['met'] is False
+    assert 'NOT met' in bench.format_table(rows) and 'bad parameter' in bench.format_table(rows)
+    json.dumps(rows)  # still valid JSON
+
+
+def test_prediction_is_traced_to_the_estimate_it_was_made_from() -> None:
+    """The safety filter finds the tracker estimate behind a prediction, in both modes."""
+    from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+    from cbf_safety.nodes.common import ObstacleStates, obstacle_state_msg
+    from cbf_safety.nodes.safety_filter import made_from, motion_key
+    rng = np.random.default_rng(5)
+    estimates = [ObstacleStates(100.0 + 0.01 * i, ['box'], *rng.normal(size=(3, 1, 3)))
+                 for i in range(3)]
+    keys = [motion_key(obstacle_state_msg(e)) for e in estimates]
+    for use_acceleration in (True, False):
+        predictor = DelayPredictor(DelayPredictorConfig(delay_s=0.1,
+                                                        use_acceleration=use_acceleration), 1)
+        source = estimates[1]
+        p, v, a = predictor.predict_obstacle(source.stamp_s, source.positions,
+                                             source.velocities, source.accelerations, 100.2)
+        predicted = motion_key(obstacle_state_msg(ObstacleStates(100.2, ['box'], p, v, a)))
+        assert [made_from(predicted, key) for key in keys] == [False, True, False]
