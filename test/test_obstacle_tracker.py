@@ -57,11 +57,12 @@ def _bad_samples(t: float) -> list[tuple[str, float, object]]:
         ('jump', nxt, _position(nxt) + [0.0, 0.0, 0.1]),  # 10 m/s for one period
         ('stamp_not_increasing', t, _position(t) + 0.001),  # duplicate stamp
         ('stamp_not_increasing', t - 0.05, _position(t - 0.05)),  # backwards
+        ('stamp_too_close', t + 1e-6, _position(t) + 0.005),  # a re-sent frame, 1 µs later
         ('stamp_in_future', t + 0.5, _position(t + 0.5)),
     ]
 
 
-@pytest.mark.parametrize('index', range(9))
+@pytest.mark.parametrize('index', range(10))
 def test_each_rejection_is_counted_and_leaves_no_trace(index: int) -> None:
     """A rejected sample is counted by reason and changes neither the estimate nor the filter."""
     tracker, t = _fed()
@@ -85,8 +86,8 @@ def test_every_reason_is_known_and_the_rate_counts_them_all() -> None:
     for reason, stamp, position in _bad_samples(t):
         assert tracker.add_sample('box', stamp, position, now_s=t + 0.004) == reason
     assert set(tracker.rejected) == set(REJECTION_REASONS)
-    assert sum(tracker.rejected.values()) == 9
-    assert tracker.rejection_rate == pytest.approx(9 / 29)
+    assert sum(tracker.rejected.values()) == 10
+    assert tracker.rejection_rate == pytest.approx(10 / 30)
 
 
 def test_jump_limit_scales_with_the_time_since_the_last_sample() -> None:
@@ -153,3 +154,15 @@ def test_bad_names_raise() -> None:
     for names in ([], ['a', 'a']):
         with pytest.raises(ConfigError, match='names'):
             ObstacleTracker(CONFIG, names)
+
+
+def test_a_frame_resent_microseconds_later_cannot_fake_a_velocity() -> None:
+    """Two samples in the window, the second 1 µs after the first and 5 mm away: refused, so
+    the estimate never reads 5 km/s; the next frame a period later is used."""
+    tracker = ObstacleTracker(CONFIG, ['box'])
+    here = np.array([0.5, 0.6, 1.0])
+    assert tracker.add_sample('box', 10.0, here) is None
+    assert tracker.add_sample('box', 10.0 + 1e-6, here + 0.005) == 'stamp_too_close'
+    assert np.linalg.norm(tracker.estimate('box', 10.001).velocity) == 0.0
+    assert tracker.add_sample('box', 10.0 + PERIOD, here + 0.001) is None
+    assert np.linalg.norm(tracker.estimate('box', 10.011).velocity) < 0.2

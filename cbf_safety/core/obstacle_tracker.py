@@ -5,8 +5,10 @@ Validated mocap samples in; Savitzky-Golay position, velocity and acceleration e
 Each tracked obstacle has its own causal :class:`SavitzkyGolayDifferentiator`. A sample is
 rejected (and counted by reason) before it can reach the QP when it is not finite, lies
 outside the workspace, jumps farther than a person can move in the time since the last
-accepted sample, carries a stamp that does not advance (duplicate or backwards), or a stamp
-in the future. An obstacle whose newest accepted sample is older than ``stale_timeout_s`` is
+accepted sample, carries a stamp that does not advance (duplicate or backwards) or advances
+by less than a quarter of the sample period (a re-sent frame: with two samples in the window
+a 5 mm difference one microsecond apart would read as a 5 km/s velocity), or a stamp in the
+future. An obstacle whose newest accepted sample is older than ``stale_timeout_s`` is
 *stale*: it has no estimate, and after such a gap its filter restarts from fresh samples.
 """
 
@@ -22,7 +24,9 @@ from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.savitzky_golay import KinematicEstimate, SavitzkyGolayDifferentiator
 
 REJECTION_REASONS = ('non_finite', 'out_of_workspace', 'jump', 'stamp_not_increasing',
-                     'stamp_in_future')
+                     'stamp_too_close', 'stamp_in_future')
+#: Smallest stamp interval accepted, as a fraction of ``period_s``.
+MIN_INTERVAL_PERIODS = 0.25
 
 
 @dataclass(frozen=True)
@@ -127,6 +131,8 @@ class ObstacleTracker:
         elapsed = stamp_s - last[0]
         if elapsed <= 0.0:
             return 'stamp_not_increasing'
+        if elapsed < MIN_INTERVAL_PERIODS * cfg.period_s:
+            return 'stamp_too_close'
         # A jump is judged against the last accepted sample; after a stale gap anything goes.
         if elapsed <= cfg.stale_timeout_s:
             allowed = cfg.max_speed * elapsed + 0.01  # 1 cm for noise
