@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 
 from cbf_safety.core.barriers import DistanceVelocityBarrier
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_nonnegative, fields_positive
 from cbf_safety.core.robot_model import RobotModel
 from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
                                            SafetyFilterSettings)
@@ -90,14 +91,9 @@ class ArmSafetyFilterConfig:
     settings: SafetyFilterSettings = field(default_factory=SafetyFilterSettings)
 
     def __post_init__(self) -> None:
-        for name in ('gamma', 'a_max', 'period_s', 'rotation_weight', 'regularization'):
-            value = float(getattr(self, name))
-            if not np.isfinite(value) or value <= 0.0:
-                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
-        for name in ('obstacle_radius', 'safety_margin', 'joint_damping'):
-            value = float(getattr(self, name))
-            if not np.isfinite(value) or value < 0.0:
-                raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+        fields_positive(self, ('gamma', 'a_max', 'period_s', 'rotation_weight',
+                               'regularization'))
+        fields_nonnegative(self, ('obstacle_radius', 'safety_margin', 'joint_damping'))
 
 
 @dataclass(slots=True)  # not frozen: built every cycle, and a frozen __init__ costs 1 µs

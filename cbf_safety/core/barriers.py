@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import nonnegative, positive
 
 # Below this centre distance (m) the direction between two points is taken as +z.
 _MIN_SEPARATION_M = 1e-9
@@ -75,20 +76,6 @@ class BarrierRows:
                            np.concatenate(distances))
 
 
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
-    return value
-
-
-def _nonnegative(name: str, value: float) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value < 0.0:
-        raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
-    return value
-
-
 @dataclass(frozen=True)
 class DoubleIntegratorBarrier:
     """The four barriers of eq. (5) for the double integrator ṗ = v, v̇ = u (Section III-A).
@@ -142,7 +129,7 @@ class SphereBarrier:
     radius_m: float
 
     def __post_init__(self) -> None:
-        _nonnegative('radius_m', self.radius_m)
+        nonnegative('radius_m', self.radius_m)
 
     def rows(self, position: ArrayLike, jacobian: ArrayLike, obstacle_position: ArrayLike,
              obstacle_velocity: ArrayLike | None = None) -> BarrierRows:
@@ -179,7 +166,7 @@ class CircleBarrier:
     radius_m: float
 
     def __post_init__(self) -> None:
-        _nonnegative('radius_m', self.radius_m)
+        nonnegative('radius_m', self.radius_m)
 
     def rows(self, x: ArrayLike, obstacle_position: ArrayLike,
              obstacle_velocity: ArrayLike | None = None) -> BarrierRows:
@@ -214,7 +201,7 @@ class DistanceVelocityBarrier:
     radius_m: float | np.ndarray
 
     def __post_init__(self) -> None:
-        _positive('a_max', self.a_max)
+        positive('a_max', self.a_max)
         radius = np.asarray(self.radius_m, dtype=float)
         if radius.ndim > 1 or not np.all(np.isfinite(radius)) or np.any(radius < 0.0):
             raise ConfigError(f'radius_m must be finite and >= 0 (a scalar or one per row), '
@@ -349,7 +336,7 @@ class EnergyBarrier:
     gravity_compensated: bool = False
 
     def __post_init__(self) -> None:
-        _positive('gamma_e', self.gamma_e)
+        positive('gamma_e', self.gamma_e)
         k = np.asarray(self.k_vel, dtype=float)
         if k.ndim == 1:
             k = np.diag(k)

@@ -25,6 +25,7 @@ import numpy as np
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig, ObstacleSet
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_nonnegative
 from cbf_safety.core.inverse_kinematics import solve_pose
 from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
@@ -75,10 +76,7 @@ class ExperimentConfig:
     obstacle_timeout_s: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ('delay_s', 'obstacle_timeout_s'):
-            value = float(getattr(self, name))
-            if not np.isfinite(value) or value < 0.0:
-                raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+        fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""

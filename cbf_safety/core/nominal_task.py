@@ -26,13 +26,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from cbf_safety.core.errors import ConfigError
-
-
-def _vector3(name: str, value: ArrayLike) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.shape != (3,) or not np.all(np.isfinite(array)):
-        raise ConfigError(f'{name} must be 3 finite numbers (x, y, z in m), got {value!r}')
-    return array
+from cbf_safety.core.validation import fields_positive, finite_vector
 
 
 @dataclass(frozen=True)
@@ -62,17 +56,14 @@ class LineTaskConfig:
     ramp_time_s: float = 1.0
 
     def __post_init__(self) -> None:
-        start = _vector3('line_start', self.line_start)
-        end = _vector3('line_end', self.line_end)
+        start = finite_vector('line_start', self.line_start, 3, 'x, y, z in m')
+        end = finite_vector('line_end', self.line_end, 3, 'x, y, z in m')
         if np.linalg.norm(end - start) < 1e-3:
             raise ConfigError('line_start and line_end must be at least 1 mm apart')
         object.__setattr__(self, 'line_start', start)
         object.__setattr__(self, 'line_end', end)
-        for name in ('speed', 'kp', 'kd', 'kp_rotation', 'kd_rotation', 'wait_error_m',
-                     'ramp_time_s'):
-            value = float(getattr(self, name))
-            if not np.isfinite(value) or value <= 0.0:
-                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        fields_positive(self, ('speed', 'kp', 'kd', 'kp_rotation', 'kd_rotation',
+                               'wait_error_m', 'ramp_time_s'))
 
     @functools.cached_property
     def length_m(self) -> float:

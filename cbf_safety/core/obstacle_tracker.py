@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_positive
 from cbf_safety.core.savitzky_golay import KinematicEstimate, SavitzkyGolayDifferentiator
 
 REJECTION_REASONS = ('non_finite', 'out_of_workspace', 'jump', 'stamp_not_increasing',
@@ -55,11 +56,8 @@ class ObstacleTrackerConfig:
         if int(self.window) < 2 or not 0 <= int(self.polyorder) < int(self.window):
             raise ConfigError(f'need window >= 2 and 0 <= polyorder < window, got window='
                               f'{self.window}, polyorder={self.polyorder}')
-        for name in ('period_s', 'stale_timeout_s', 'max_speed', 'workspace_radius_m',
-                     'max_future_s'):
-            value = float(getattr(self, name))
-            if not np.isfinite(value) or value <= 0.0:
-                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        fields_positive(self, ('period_s', 'stale_timeout_s', 'max_speed',
+                               'workspace_radius_m', 'max_future_s'))
 
 
 class ObstacleTracker:

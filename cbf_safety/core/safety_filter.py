@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv as _cholesky_solve
 
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_positive
 
 _INF = 1e20  # ProxQP's "no bound"
 
@@ -96,10 +97,8 @@ class SafetyFilterSettings:
         if self.qp_solver not in QP_SOLVERS:
             raise ConfigError(f'qp_solver must be one of {", ".join(QP_SOLVERS)}, '
                               f'got {self.qp_solver!r}')
-        for name in ('eps_abs', 'feasibility_tol', 'slack_weight', 'slack_linear_weight'):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0.0:
-                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        fields_positive(self, ('eps_abs', 'feasibility_tol', 'slack_weight',
+                               'slack_linear_weight'))
         if int(self.max_iter) < 1:
             raise ConfigError(f'max_iter must be >= 1, got {self.max_iter!r}')
 

@@ -21,6 +21,7 @@ import pinocchio as pin
 
 from cbf_safety.core.barriers import BarrierRows, SphereBarrier
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_nonnegative, finite_vector
 from cbf_safety.core.robot_model import ControlPoint, RobotModel
 from cbf_safety.core.safety_filter import FilterResult, FilterStatus, SafetyFilterQP
 from cbf_safety.core.simulated_robot import DynamicRobot
@@ -41,13 +42,6 @@ OBSTACLE_CENTRE_M = (0.0, 0.55, 0.55)
 # the wrist loops ~175 1/s fast: at a 1 kHz filter rate the sampled energy constraint (15)
 # then chatters on joints 4-6 and h(q) dips below zero.
 K_VEL = (40.0, 40.0, 10.0, 2.0, 2.0, 2.0)
-
-
-def _vector6(name: str, value: tuple[float, ...]) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.shape != (6,) or not np.all(np.isfinite(array)):
-        raise ConfigError(f'{name} must be 6 finite numbers, got {value!r}')
-    return array
 
 
 @dataclass(frozen=True)
@@ -79,17 +73,11 @@ class PumaScenario:
     gravity_compensation: bool = True
 
     def __post_init__(self) -> None:
-        _vector6('q0', self.q0)
-        _vector6('u_des', self.u_des)
-        _vector6('k_vel', self.k_vel)
-        centre = np.asarray(self.obstacle_centre_m, dtype=float)
-        if centre.shape != (3,) or not np.all(np.isfinite(centre)):
-            raise ConfigError(f'obstacle_centre_m must be 3 finite numbers, got '
-                              f'{self.obstacle_centre_m!r}')
-        for name in ('obstacle_radius_m', 'wrist_radius_m'):
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0.0:
-                raise ConfigError(f'{name} must be finite and >= 0, got {value!r}')
+        finite_vector('q0', self.q0, 6, 'rad')
+        finite_vector('u_des', self.u_des, 6)
+        finite_vector('k_vel', self.k_vel, 6)
+        finite_vector('obstacle_centre_m', self.obstacle_centre_m, 3, 'x, y, z in m')
+        fields_nonnegative(self, ('obstacle_radius_m', 'wrist_radius_m'))
         for name in ('period_s', 'duration_s', 'velocity_bound'):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0.0:

@@ -21,6 +21,7 @@ import numpy as np
 
 from cbf_safety.core.barriers import CircleBarrier
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import fields_positive, finite_vector
 from cbf_safety.core.safety_filter import FilterStatus, SafetyFilterQP
 from cbf_safety.paper.plotting import new_figure, save
 
@@ -28,13 +29,6 @@ from cbf_safety.paper.plotting import new_figure, save
 VIOLATION_TOL = 1e-9
 # A run reaches its target if it ends within this distance of it (m).
 TARGET_TOL_M = 0.01
-
-
-def _vector2(name: str, value: Any) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.shape != (2,) or not np.all(np.isfinite(array)):
-        raise ConfigError(f'{name} must be a finite 2-vector in m, got {value!r}')
-    return array
 
 
 @dataclass(frozen=True)
@@ -67,13 +61,10 @@ class SingleIntegratorConfig:
     figure5_gamma: float = 10.0
 
     def __post_init__(self) -> None:
-        start = _vector2('start', self.start)
-        _vector2('target', self.target)
-        obstacle = _vector2('obstacle', self.obstacle)
-        for name in ('radius', 'gain', 'speed_limit', 'dt'):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        start = finite_vector('start', self.start, 2, 'x, y in m')
+        finite_vector('target', self.target, 2, 'x, y in m')
+        obstacle = finite_vector('obstacle', self.obstacle, 2, 'x, y in m')
+        fields_positive(self, ('radius', 'gain', 'speed_limit', 'dt'))
         if not (np.isfinite(self.duration) and self.duration >= self.dt):
             raise ConfigError(f'duration must be >= dt, got {self.duration!r}')
         if not self.gammas:

@@ -1,0 +1,58 @@
+"""Checks of configuration values, shared by the config dataclasses (one wording for all).
+
+Each raises :class:`~cbf_safety.core.errors.ConfigError` naming the value and what it must be.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from cbf_safety.core.errors import ConfigError
+
+
+def positive(name: str, value: Any) -> float:
+    """Return ``value`` as a float if it is finite and > 0, else raise ConfigError."""
+    number = float(value)
+    if not math.isfinite(number) or number <= 0.0:
+        raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+    return number
+
+
+def nonnegative(name: str, value: Any) -> float:
+    """Return ``value`` as a float if it is finite and >= 0, else raise ConfigError."""
+    number = float(value)
+    if not math.isfinite(number) or number < 0.0:
+        raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+    return number
+
+
+def fields_positive(config: Any, names: Iterable[str]) -> None:
+    """Check that each named attribute of ``config`` is finite and > 0."""
+    for name in names:
+        positive(name, getattr(config, name))
+
+
+def fields_nonnegative(config: Any, names: Iterable[str]) -> None:
+    """Check that each named attribute of ``config`` is finite and >= 0."""
+    for name in names:
+        nonnegative(name, getattr(config, name))
+
+
+def finite_vector(name: str, value: ArrayLike, size: int, unit: str = '') -> np.ndarray:
+    """Return ``value`` as a float array of ``size`` finite numbers, else raise ConfigError.
+
+    Args:
+        name: the value's name, for the message.
+        value: the value.
+        size: how many numbers it must have.
+        unit: what they are, for the message, e.g. ``'x, y, z in m'``.
+    """
+    array = np.asarray(value, dtype=float)
+    if array.shape != (size,) or not np.isfinite(array).all():
+        what = f' ({unit})' if unit else ''
+        raise ConfigError(f'{name} must be {size} finite numbers{what}, got {value!r}')
+    return array
