@@ -299,9 +299,11 @@ class _FilterSolver:
 
     def __init__(self, n: int, m: int, solver: str) -> None:
         self.qp = SafetyFilterQP(n, m, SafetyFilterSettings(qp_solver=solver))
+        self.solved: list[bool] = []  # per call: whether a solver ran (not the shortcut)
 
     def __call__(self, qp: QPInstance) -> np.ndarray:
         result = self.qp.solve(qp.h, qp.g, qp.a, qp.b, qp.lower, qp.upper)
+        self.solved.append(result.solves > 0)
         return result.u if result.status is FilterStatus.OPTIMAL else np.full_like(qp.g, np.nan)
 
 
@@ -549,6 +551,15 @@ def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str,
                'reference_kkt': kkt}
         if name == 'kkt':
             row['box_binding'] = box_binding
+        solve = solvers[name]
+        if isinstance(solve, _FilterSolver):
+            # Where rows or bounds bind, the unconstrained minimiser is not the answer and a
+            # solver runs: those instances' times apart, so the shortcut hides nothing.
+            needed = np.array(solve.solved, dtype=bool)
+            row['unconstrained_share'] = float(1.0 - needed.mean())
+            if needed.any():
+                solver_stats = _stats([t for t, s in zip(times[name], needed) if s])
+                row.update({f'solver_{key}': value for key, value in solver_stats.items()})
         rows.append(row)
     return rows
 
@@ -688,6 +699,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
                 measured = (f"{r['rate_hz']:g} Hz: {r['missed_deadlines']} missed, latency "
                             f"p99 {'—' if latency is None else f'{latency:.1f}'} ms")
             target = measured + ('; ' + target if target else '; no target')
+        if 'unconstrained_share' in r:
+            target += f"; no solver needed {100 * r['unconstrained_share']:.0f} %"
+            if 'solver_median_us' in r:
+                target += (f", else median {r['solver_median_us']:.0f} µs, "
+                           f"p99 {r['solver_p99_us']:.0f} µs")
         shape = f"{r['points']}×{r['obstacles']}"
         lines.append(f"{r['part']:<12} {r['solver'] or '—':<16} {r['m']:>4} {shape:>7} "
                      f"{number(r['median_us'], 10, 1)} {number(r['p99_us'], 9, 1)} "

@@ -92,6 +92,17 @@ def test_the_filters_own_solvers_are_exact_on_the_recorded_instances(report) -> 
         assert row['max_error'] <= 1e-6 and row['violated'] == 0
 
 
+def test_the_shortcut_share_and_the_solved_instances_are_reported_apart(report) -> None:
+    """Filter rows say how often no solver was needed, and time the other instances apart.
+
+    Near the closest approach rows do bind at every size, so each row has solved instances.
+    """
+    own = [r for r in report['rows'] if r['part'] == 'qp' and r['filter']]
+    for row in own:
+        assert 0.0 < row['unconstrained_share'] < 1.0, row
+        assert row['solver_median_us'] <= row['solver_p99_us'] <= row['solver_max_us']
+
+
 def test_loose_tolerances_are_reported_as_inexact(report) -> None:
     """ProxQP at its defaults and SLSQP miss the optimum somewhere: a fast wrong answer shows."""
     rows = [r for r in report['rows'] if r['part'] == 'qp']
