@@ -34,6 +34,10 @@ tick, the filter step, three DDS hops), plus whatever the player is late. What
   so it never sends two commands for one tick, and a late but not skipped cycle costs
   nothing here (only the first and the last command must lie within half a period of
   the grid).
+- **CPU**: each node's CPU time (all threads) over the window per second of it
+  (``cpu_cores``: what it got, which on a loaded machine may be less than it needs), the
+  bench's own (``bench_cpu_cores``), and the filter's CPU time per command
+  (``filter_cpu_us_per_command``: the cycle plus its share of the subscriptions).
 
 Targets (issue 5): no missed deadline at 125 Hz and 500 Hz over 30 s, and a latency p99 of
 at most one control period plus 2 ms; 1 kHz is measured without a target. These are
@@ -88,10 +92,13 @@ class LiveSamples:
     Attributes:
         timing: ``(command stamp, sample stamp or 0, receive time)`` per timing message.
         commands: ``(command stamp, receive time)`` per ``/joint_command``.
+        unknown: timing messages of commands that used an estimate whose sample the
+            filter had not found yet (``source`` ``'unknown'``, ``time_ref`` 0).
     """
 
     timing: list[tuple[int, int, int]] = field(default_factory=list)
     commands: list[tuple[int, int]] = field(default_factory=list)
+    unknown: int = 0
 
 
 def _stats(values: Iterable[float], prefix: str, unit: str) -> dict[str, float | None]:
@@ -119,7 +126,8 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
         ``commands``, ``achieved_rate_hz``, ``median_us``/``p99_us``/``max_us`` (command
         period, µs), ``jitter_p99_us``, ``missed_deadlines``, ``latency_{median,p99,max}_ms``,
         ``stamp_latency_{median,p99,max}_ms``, ``samples`` (mocap samples measured),
-        ``stale_cycles`` (commands that used no obstacle estimate), ``messages_lost``
+        ``stale_cycles`` (commands that used no obstacle estimate: the filter's stale-data
+        stop), ``unknown_samples`` (see :class:`LiveSamples`), ``messages_lost``
         (commands seen on one of the two topics only). The definitions are in the module
         docstring; every figure is None when there are fewer than two commands.
     """
@@ -130,7 +138,8 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     lost = (len(stamps) - len({s for s, _, _ in samples.timing})) + (
         len(stamps) - len({s for s, _ in samples.commands}))
     result['messages_lost'] = int(lost)
-    result['stale_cycles'] = sum(1 for _, ref, _ in samples.timing if not ref)
+    result['stale_cycles'] = sum(1 for _, ref, _ in samples.timing if not ref) - samples.unknown
+    result['unknown_samples'] = samples.unknown
     if stamps.size < 2:
         result.update(achieved_rate_hz=None, jitter_p99_us=None, missed_deadlines=None,
                       samples=0, **_stats((), '', 'us'), **_stats((), 'latency_', 'ms'),
@@ -241,6 +250,7 @@ class TimingSubscriber:
         if self.recording:
             self.samples.timing.append(
                 (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, ref, arrival))
+            self.samples.unknown += msg.source == 'unknown'
 
     def _on_command(self, msg: Any) -> None:
         arrival = time.time_ns()
@@ -342,9 +352,11 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
                                        f'{FLOW_TIMEOUT_S:.0f} s of the player starting; see '
                                        f'{processes.log_folder}/')
             if not stop.requested:
+                before = _cpu_seconds(processes), time.process_time(), time.monotonic()
                 subscriber.recording = True
                 subscriber.spin_for(seconds, lambda: bool(stop.requested))
                 subscriber.recording = False
+                after = _cpu_seconds(processes), time.process_time(), time.monotonic()
                 _check_running(processes)
         finally:
             if subscriber is not None:
@@ -367,7 +379,31 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
         'load_average': [round(x, 2) for x in os.getloadavg()],
     }
     row.update(stats)
+    wall = after[2] - before[2]
+    cores = {node: (after[0][node] - before[0][node]) / wall for node in PIPELINE
+             if node in before[0] and node in after[0]}
+    row['cpu_cores'] = {node: round(value, 3) for node, value in cores.items()}
+    row['bench_cpu_cores'] = round((after[1] - before[1]) / wall, 3)
+    if 'safety_filter' in cores and stats['commands']:
+        row['filter_cpu_us_per_command'] = cores['safety_filter'] * wall / stats['commands'] * 1e6
     return row
+
+
+def _cpu_seconds(processes: NodeProcesses) -> dict[str, float]:
+    """Return the CPU time (user + system, all threads) of each running node so far, s.
+
+    From ``/proc/<pid>/stat`` (Linux); a node whose file cannot be read is left out.
+    """
+    tick = os.sysconf('SC_CLK_TCK')
+    seconds = {}
+    for node, process in processes.processes.items():
+        try:
+            with open(f'/proc/{process.pid}/stat') as stat:
+                fields = stat.read().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        seconds[node] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return seconds
 
 
 def _check_running(processes: NodeProcesses) -> None:

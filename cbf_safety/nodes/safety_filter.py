@@ -32,14 +32,15 @@ the filter used.
 after it) says which obstacle data each command used: ``header.stamp`` is the command's own
 stamp (that of the ``/joint_command`` just sent, the start of the cycle on the node clock),
 ``time_ref`` the ``header.stamp`` of the motion-capture sample behind the obstacle estimate
-the cycle used, ``source`` ``'mocap'``; a cycle that used no estimate (stale data, waiting)
-has ``time_ref`` 0 and ``source`` ``'none'``. The delay predictor stamps its prediction with
-the time it refers to (t + τ), so the sample is found through the tracker's
-``/obstacle/state`` (stamped with the sample's time), which the node also subscribes to for
-this: the prediction carries the tracker's acceleration over unchanged (its velocity, under
-constant-velocity prediction), which identifies the estimate it was made from.
-``cbf_safety bench`` measures the mocap-to-command latency and the missed deadlines from
-this topic.
+the cycle used, ``source`` ``'mocap'``. ``time_ref`` is 0 with ``source`` ``'none'`` for a
+cycle that used no estimate (stale data), ``'unknown'`` while the sample of the estimate in
+use has not been found (its ``/obstacle/state`` not yet received). The delay predictor
+stamps its prediction with the time it refers to (t + τ), so the sample is found through
+the tracker's ``/obstacle/state`` (stamped with the sample's time), which the node also
+subscribes to for this: the prediction carries the tracker's acceleration over unchanged
+(its velocity, under constant-velocity prediction), which identifies the estimate it was
+made from. ``cbf_safety bench`` measures the mocap-to-command latency and the missed
+deadlines from this topic.
 
 ``gamma`` and the other filter parameters not marked read-only can be set while running;
 a value the core refuses is refused with its reason and the old value kept.
@@ -330,11 +331,12 @@ class SafetyFilterNode(Node):
         self.command_pub.publish(command_msg)
         timing = TimeReference()
         timing.header.stamp = command_msg.header.stamp
-        sample = self.obstacle_sample if fallback != 'stale' else None
-        if sample is not None:
-            timing.time_ref, timing.source = sample, 'mocap'
-        else:
+        if fallback == 'stale':
             timing.source = 'none'
+        elif self.obstacle_sample is None:
+            timing.source = 'unknown'
+        else:
+            timing.time_ref, timing.source = self.obstacle_sample, 'mocap'
         self.timing_pub.publish(timing)
         barrier = Float64MultiArray()
         barrier.layout.dim = [MultiArrayDimension(label=','.join(self.point_names),
