@@ -13,17 +13,19 @@ process is stopped, whatever happened.
 The bag is played from a copy whose messages are sent at their stamps (the bag's log time
 set to the header stamp): in ``walk_around`` each stamp lags its log time by a recorded
 2–9 ms receive latency of the (synthetic) mocap system, which is no part of this software.
-So a sample's stamp is the moment ``bag_player`` sends it into the pipeline, and every
-latency below is the pipeline's own (tracker, predictor, the wait for the filter's next
-tick, the filter step, three DDS hops), plus whatever the player is late. What
-:func:`live_statistics` computes, all from stamps and receive times on the system clock:
+So a sample's stamp is the moment ``bag_player`` sends it into the pipeline, and the
+latencies below are the pipeline's own (tracker, predictor, two DDS hops, the wait for the
+filter's next tick), plus whatever the player is late. What :func:`live_statistics`
+computes, all from stamps and receive times on the system clock:
 
-- **latency** of a sample: from its stamp to the moment the bench received the first
-  ``/joint_command`` that used it (over DDS, as the robot driver receives it; the timing
-  message's arrival where that command was not received). ``stamp_latency`` is the same up
-  to that command's own stamp (the start of its cycle: without the step, the publish and the
-  last hop): what the timing topic alone gives. The sample the window's first command to
-  use one used is left out (its first use may lie before the window).
+- **latency** of a sample (issue 5's definition): from its stamp to the stamp of the first
+  command that used it (the start of that command's cycle), from the timing topic alone.
+  ``received_latency``: from its stamp to the moment the bench received that command (over
+  DDS, as the robot driver does; the timing message's arrival where the command itself was
+  not received): adds the filter step, the publish, one more hop, and whatever the bench
+  process is late itself, which on a loaded machine can be tens of ms. The sample used by
+  the first command of the window that used one is left out (its first use may lie before
+  the window).
 - **command period**: the intervals between consecutive command stamps (the row's
   ``median_us``, ``p99_us``, ``max_us``); ``jitter_p99_us``: the 99th percentile of how far
   a command's stamp lies from the regular grid of the timer's period through the commands'
@@ -125,7 +127,7 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     Returns:
         ``commands``, ``achieved_rate_hz``, ``median_us``/``p99_us``/``max_us`` (command
         period, µs), ``jitter_p99_us``, ``missed_deadlines``, ``latency_{median,p99,max}_ms``,
-        ``stamp_latency_{median,p99,max}_ms``, ``samples`` (mocap samples measured),
+        ``received_latency_{median,p99,max}_ms``, ``samples`` (mocap samples measured),
         ``stale_cycles`` (commands that used no obstacle estimate: the filter's stale-data
         stop), ``unknown_samples`` (see :class:`LiveSamples`), ``messages_lost``
         (commands seen on one of the two topics only). The definitions are in the module
@@ -143,7 +145,7 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     if stamps.size < 2:
         result.update(achieved_rate_hz=None, jitter_p99_us=None, missed_deadlines=None,
                       samples=0, **_stats((), '', 'us'), **_stats((), 'latency_', 'ms'),
-                      **_stats((), 'stamp_latency_', 'ms'))
+                      **_stats((), 'received_latency_', 'ms'))
         return result
     relative = (stamps - stamps[0]).astype(float)  # ns since the first command (exact)
     angle = 2.0 * math.pi * np.mod(relative, period) / period
@@ -164,10 +166,10 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     opening = next((ref for _, ref, _ in sorted(samples.timing) if ref), 0)
     measured = {ref: used for ref, used in first.items() if ref > opening}
     result['samples'] = len(measured)
-    result.update(_stats(((arrival - ref) / 1e6 for ref, (_, arrival) in measured.items()),
-                         'latency_', 'ms'))
     result.update(_stats(((stamp - ref) / 1e6 for ref, (stamp, _) in measured.items()),
-                         'stamp_latency_', 'ms'))
+                         'latency_', 'ms'))
+    result.update(_stats(((arrival - ref) / 1e6 for ref, (_, arrival) in measured.items()),
+                         'received_latency_', 'ms'))
     return result
 
 

@@ -181,8 +181,8 @@ def test_stop_callable_is_called_only_for_the_stop() -> None:
 def test_quick_live_row_measures_the_pipeline_over_dds(report) -> None:
     """The live row: the interface keys, commands that used mocap samples, a target verdict.
 
-    A positive stamp latency shows the timing topic's ``time_ref`` is the mocap sample's
-    stamp (the predicted obstacle's stamp lies τ = 0.1 s after it: that would be negative).
+    A positive latency shows the timing topic's ``time_ref`` is the mocap sample's stamp
+    (the predicted obstacle's stamp lies τ = 0.1 s after it: that would be negative).
     """
     live = [r for r in report['rows'] if r['part'] == 'live']
     assert [r['rate_hz'] for r in live] == [rate for rate, _ in bench_live.QUICK]
@@ -193,7 +193,7 @@ def test_quick_live_row_measures_the_pipeline_over_dds(report) -> None:
     assert isinstance(row['missed_deadlines'], int) and row['missed_deadlines'] >= 0
     assert math.isfinite(row['latency_p99_ms']) and row['latency_p99_ms'] > 0
     assert row['commands'] > 0 and row['samples'] > 0  # the node published its timing
-    assert 0 < row['stamp_latency_median_ms'] <= row['latency_median_ms']
+    assert 0 < row['latency_median_ms'] <= row['received_latency_median_ms']
     assert row['latency_median_ms'] <= row['latency_p99_ms'] <= row['latency_max_ms']
     assert row['max_error'] is None
     assert isinstance(row['met'], bool) and 'latency p99' in row['target']
@@ -237,10 +237,10 @@ def test_live_statistics_on_a_hand_made_sequence() -> None:
     assert stats['samples'] == 3  # B, C, D; A's first use may precede the window
     # B: first used at tick 2 (16.04 ms), its command lost: the timing message's arrival
     # (+1.5 ms); C at tick 5 (40.05 ms, +1 ms); D at tick 9 (72.055 ms, +1 ms).
-    assert stats['latency_median_ms'] == pytest.approx(16.04 + 1.5 - 10)
-    assert stats['latency_max_ms'] == pytest.approx(40.05 + 1 - 30)
-    assert stats['stamp_latency_median_ms'] == pytest.approx(16.04 - 10)
-    assert stats['stamp_latency_max_ms'] == pytest.approx(40.05 - 30)
+    assert stats['latency_median_ms'] == pytest.approx(16.04 - 10)
+    assert stats['latency_max_ms'] == pytest.approx(40.05 - 30)
+    assert stats['received_latency_median_ms'] == pytest.approx(16.04 + 1.5 - 10)
+    assert stats['received_latency_max_ms'] == pytest.approx(40.05 + 1 - 30)
     # intervals 8.01, 7.98, 12.76, 11.25, 8.02, 23.985, 7.99 ms
     assert stats['median_us'] == pytest.approx(8020)
     assert stats['max_us'] == pytest.approx(23985)
