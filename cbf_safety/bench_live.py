@@ -39,7 +39,9 @@ computes, all from stamps and receive times on the system clock:
 - **CPU**: each node's CPU time (all threads) over the window per second of it
   (``cpu_cores``: what it got, which on a loaded machine may be less than it needs), the
   bench's own (``bench_cpu_cores``), and the filter's CPU time per command
-  (``filter_cpu_us_per_command``: the cycle plus its share of the subscriptions).
+  (``filter_cpu_us_per_command``: the cycle plus its share of the subscriptions);
+  ``load_average_before`` and ``load_average``: the machine's 1/5/15-minute load averages
+  when the run started and ended (the latter includes the pipeline's own load).
 
 Targets (issue 5): no missed deadline at 125 Hz and 500 Hz over 30 s, and a latency p99 of
 at most one control period plus 2 ms; 1 kHz is measured without a target. These are
@@ -155,7 +157,7 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     deviation = relative - phase - ticks * period
     result['missed_deadlines'] = max(0, int(ticks[-1] - ticks[0]) + 1 - int(stamps.size))
     result['jitter_p99_us'] = float(np.percentile(np.abs(deviation), 99)) / 1e3
-    result['achieved_rate_hz'] = (stamps.size - 1) / (relative[-1] * 1e-9)
+    result['achieved_rate_hz'] = float((stamps.size - 1) / (relative[-1] * 1e-9))
     result.update(_stats(np.diff(relative) / 1e3, '', 'us'))
 
     received = dict(samples.commands)
@@ -320,6 +322,7 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
              state_rate_hz: float | None) -> dict[str, Any]:
     from cbf_safety.live import StopSignals, _started, _write_parameter_file
     from cbf_safety.parameters import NODES, default_parameters
+    load_before = [round(x, 2) for x in os.getloadavg()]
     values = default_parameters()
     values['safety_filter']['rate'] = float(rate_hz)
     values['robot_driver_sim']['rate'] = float(state_rate_hz or rate_hz)
@@ -378,6 +381,7 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
         'rate_hz': float(rate_hz), 'missed_deadlines': stats.pop('missed_deadlines'),
         'latency_p99_ms': stats.pop('latency_p99_ms'), 'seconds': float(seconds),
         'state_rate_hz': float(values['robot_driver_sim']['rate']), 'bag': BAG,
+        'load_average_before': load_before,
         'load_average': [round(x, 2) for x in os.getloadavg()],
     }
     row.update(stats)
