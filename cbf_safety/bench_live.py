@@ -29,7 +29,8 @@ computes, all from stamps and receive times on the system clock:
 - **command period**: the intervals between consecutive command stamps (the row's
   ``median_us``, ``p99_us``, ``max_us``); ``jitter_p99_us``: the 99th percentile of how far
   a command's stamp lies from the regular grid of the timer's period through the commands'
-  mean phase (circular mean of the stamps modulo the period).
+  mean phase (circular mean of the stamps modulo the period; at most half a period by
+  construction, and near it once so many ticks are skipped that the phase is lost).
 - **missed deadlines**: the timer periods of the window in which no command was published:
   the ticks of that grid from the first command to the last, minus the commands. rclpy's
   timer (rcl) calls at fixed ticks and skips the ticks it is more than a period late for,
