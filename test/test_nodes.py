@@ -352,7 +352,9 @@ def test_bag_player_keeps_stamps_publishes_clock_and_exits_when_done(ros, tmp_pa
     # The lead-in gives the track's subscription time to match the player's publisher in
     # turn (discovery on a loaded machine can take a second).
     count = write_track_bag(tmp_path / 'track', seconds=1.0, rate_hz=50.0, lead_in_s=1.5)
-    received = probe.record('/vicon/box/box', TransformStamped)
+    # Keep all of it: with the default 10-deep history a probe stalled for 0.2 s on a loaded
+    # machine lost one of 50 messages before taking them (the player had sent every one).
+    received = probe.record('/vicon/box/box', TransformStamped, 1000)
     probe.record('/test/lead_in', String)
     clock = probe.record('/clock', Clock)
     states = probe.record('/joint_states', JointState)
@@ -376,4 +378,7 @@ def test_bag_player_keeps_stamps_publishes_clock_and_exits_when_done(ros, tmp_pa
     # (from the lead-in's start; the probe may have missed the first /clock ticks).
     sim = np.array([stamp_s(m) for _, m in states])
     bag_start = stamps[0] - 1.5 - 0.05
-    assert sim.size > 50 and np.all((sim >= bag_start) & (sim <= ticks[-1]))
+    assert sim.size > 50, sim.size
+    outside = sim[(sim < bag_start) | (sim > ticks[-1])]
+    assert outside.size == 0, (f'{outside.size} of {sim.size} stamps outside [{bag_start:.3f}, '
+                               f'{ticks[-1]:.3f}]: {outside[:5]}')

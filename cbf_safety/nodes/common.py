@@ -386,6 +386,16 @@ def joint_arrays(msg: JointState, names: list[str]) -> tuple[np.ndarray, np.ndar
     return position, velocity
 
 
+def joint_arrays_or_warn(node: Node, msg: JointState, names: list[str], topic: str
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Return :func:`joint_arrays` of ``msg``, or None after a throttled warning naming why."""
+    try:
+        return joint_arrays(msg, names)
+    except ValueError as err:
+        node.get_logger().warn(f'{topic} ignored: {err}', throttle_duration_sec=5.0)
+        return None
+
+
 @dataclass(frozen=True)
 class ObstacleStates:
     """Obstacle points of one ``MultiDOFJointTrajectory`` (INTERFACES.md), SI, world frame.

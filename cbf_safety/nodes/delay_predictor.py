@@ -25,9 +25,9 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, joint_arrays,
-                                     joint_state_msg, load_robot, now_s, obstacle_state_msg,
-                                     obstacle_states, spin_node, stamp_to_s)
+from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS,
+                                     joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
+                                     obstacle_state_msg, obstacle_states, spin_node, stamp_to_s)
 
 NODE = 'delay_predictor'
 
@@ -69,11 +69,10 @@ class DelayPredictorNode(Node):
         self.obstacle_predictor = DelayPredictor(self._config(), 1)
 
     def _on_command(self, msg: JointState) -> None:
-        try:
-            q, v = joint_arrays(msg, self.joint_names)
-        except ValueError as err:
-            self.get_logger().warn(f'/joint_command ignored: {err}', throttle_duration_sec=5.0)
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_command')
+        if joints is None:
             return
+        q, v = joints
         stamp = stamp_to_s(msg.header.stamp)
         try:
             self.predictor.record_command(stamp, q, v)
@@ -86,11 +85,10 @@ class DelayPredictorNode(Node):
             self.predictor.record_command(stamp, q, v)
 
     def _on_joint_states(self, msg: JointState) -> None:
-        try:
-            q, v = joint_arrays(msg, self.joint_names)
-        except ValueError as err:
-            self.get_logger().warn(f'/joint_states ignored: {err}', throttle_duration_sec=5.0)
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_states')
+        if joints is None:
             return
+        q, v = joints
         stamp = stamp_to_s(msg.header.stamp)
         q_pred, v_pred = self.predictor.predict_robot(stamp, q, v)
         self.joints_pub.publish(joint_state_msg(stamp + self.delay, self.joint_names, q_pred,

@@ -20,8 +20,9 @@ from sensor_msgs.msg import JointState
 
 from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask
-from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME, joint_arrays,
-                                     load_robot, spin_node, stamp_to_s, validated)
+from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME,
+                                     joint_arrays_or_warn, load_robot, spin_node, stamp_to_s,
+                                     validated)
 from cbf_safety.parameters import line_task_config as task_config
 
 NODE = 'nominal_trajectory'
@@ -56,12 +57,11 @@ class NominalTrajectoryNode(Node):
             self.task.config = config
 
     def _on_state(self, msg: JointState) -> None:
-        try:
-            q, v = joint_arrays(msg, self.robot.joint_names)
-        except ValueError as err:
-            self.get_logger().warn(f'/predicted/joint_states ignored: {err}',
-                                   throttle_duration_sec=5.0)
+        joints = joint_arrays_or_warn(self, msg, self.robot.joint_names,
+                                      '/predicted/joint_states')
+        if joints is None:
             return
+        q, v = joints
         snap = self.robot.snapshot(q, v)
         twist = snap.task_jacobian @ v
         u_des = self.task.update(stamp_to_s(msg.header.stamp), snap.task_position,

@@ -21,9 +21,9 @@ from std_msgs.msg import String
 
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
-from cbf_safety.nodes.common import (LATCHED_QOS, NodeParameters, STATE_QOS, joint_arrays,
-                                     joint_state_msg, load_robot, now_s, spin_node, stamp_to_ns,
-                                     stamp_to_s, urdf_text)
+from cbf_safety.nodes.common import (LATCHED_QOS, NodeParameters, STATE_QOS,
+                                     joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
+                                     spin_node, stamp_to_ns, stamp_to_s, urdf_text)
 
 NODE = 'robot_driver_sim'
 MAX_COMMAND_RATE_HZ = 2000.0
@@ -54,11 +54,10 @@ class RobotDriverSimNode(Node):
                                f'/joint_states at {self.params["rate"]:g} Hz')
 
     def _on_command(self, msg: JointState) -> None:
-        try:
-            q, v = joint_arrays(msg, self.joint_names)
-        except ValueError as err:
-            self.get_logger().warn(f'/joint_command ignored: {err}', throttle_duration_sec=5.0)
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_command')
+        if joints is None:
             return
+        q, v = joints
         stamp = stamp_to_s(msg.header.stamp) if stamp_to_ns(msg.header.stamp) else now_s(self)
         try:
             self.robot.command(stamp, q, v if len(msg.velocity) else None)
