@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability
 from rosbags.rosbag2 import Reader
@@ -42,8 +41,9 @@ from rosgraph_msgs.msg import Clock
 
 from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
-from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, NodeParameters,
-                                     message_class, ns_to_stamp, one_line, spin_node)
+from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, CbfNode,
+                                     NodeParameters, message_class, ns_to_stamp, one_line,
+                                     spin_node)
 
 NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
@@ -89,7 +89,7 @@ class _Topic:
         self.restampable = restampable
 
 
-class BagPlayerNode(Node):
+class BagPlayerNode(CbfNode):
     """Publishes a bag's messages with their recorded timing, in a playback thread."""
 
     def __init__(self) -> None:

@@ -20,12 +20,11 @@ import time
 from collections import Counter
 from functools import partial
 
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.errors import BadInputError
-from cbf_safety.nodes.common import (NodeParameters, message_class, one_line, spin_node)
+from cbf_safety.nodes.common import (CbfNode, NodeParameters, message_class, one_line, spin_node)
 
 NODE = 'bag_recorder'
 DISCOVERY_PERIOD_S = 0.2
@@ -52,7 +51,7 @@ def recording_qos(publishers: list) -> tuple[QoSProfile, bool]:
     ), latched
 
 
-class BagRecorderNode(Node):
+class BagRecorderNode(CbfNode):
     """Subscribes the listed topics raw and writes what arrives to an MCAP bag."""
 
     def __init__(self) -> None:

@@ -45,7 +45,8 @@ from geometry_msgs.msg import Transform, Twist
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -356,6 +357,26 @@ def joint_state_msg(stamp_s: float, names: list[str], q: np.ndarray,
     return msg
 
 
+class CbfNode(Node):
+    """A Node whose publishers have no default QoS-event handlers.
+
+    rclpy gives every publisher handlers for incompatible-QoS and incompatible-type events,
+    and its executor adds each to the wait set it rebuilds on every spin: measured here, 5
+    publishers, 4 subscriptions and a 500 Hz timer took 544 µs of CPU per tick with them,
+    376 µs without; in the live pipeline the filter's CPU per command went from 3.2 to 2.3 ms.
+    A subscriber that asks for an incompatible QoS still gets its own warning from its side;
+    the subscriptions here keep theirs (a user's publisher, e.g. a robot driver's
+    best-effort ``/joint_states``, may be the incompatible one; dropping theirs measured no
+    gain).
+    """
+
+    def create_publisher(self, *args: Any, event_callbacks: Any = None, **kwargs: Any) -> Any:
+        """Create a publisher (``Node.create_publisher``) without default event handlers."""
+        if event_callbacks is None:
+            event_callbacks = PublisherEventCallbacks(use_default_callbacks=False)
+        return super().create_publisher(*args, event_callbacks=event_callbacks, **kwargs)
+
+
 def joint_arrays(msg: JointState, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Return (q, v) of a JointState in the order of ``names`` (the URDF's).
 
@@ -495,6 +516,10 @@ def one_line(err: BaseException) -> str:
 # --------------------------------------------------------------------------- main()
 
 
+#: Longest wait of a node's executor before it looks at its shutdown flag, s.
+SPIN_WAKE_S = 0.1
+
+
 class ShutdownRequest:
     """Notes SIGINT/SIGTERM without interrupting a callback; install before ``rclpy.init``.
 
@@ -563,8 +588,14 @@ def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int
     if node is None:
         rclpy.try_shutdown()
         return EXIT_BAD_INPUT
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        # rclpy.spin() waits until rclpy's signal handler wakes it, which was lost in about
+        # 1 of 10 SIGINTs here (the node then idled until SIGKILL): waits of at most
+        # SPIN_WAKE_S let the flag set by ShutdownRequest end the loop regardless.
+        while node.context.ok() and not shutdown.requested:
+            executor.spin_once(timeout_sec=SPIN_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

@@ -20,12 +20,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS,
+from cbf_safety.nodes.common import (CbfNode, NodeParameters, ObstacleStates, STATE_QOS,
                                      joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
                                      obstacle_state_msg, obstacle_states, spin_node, stamp_to_s)
 
@@ -36,7 +35,7 @@ NODE = 'delay_predictor'
 EXTRA_HORIZON_S = 0.25
 
 
-class DelayPredictorNode(Node):
+class DelayPredictorNode(CbfNode):
     """Publishes the predicted joint and obstacle states at t + τ (Section VII-B)."""
 
     def __init__(self) -> None:

@@ -15,12 +15,11 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask
-from cbf_safety.nodes.common import (NodeParameters, STATE_QOS, WORLD_FRAME,
+from cbf_safety.nodes.common import (CbfNode, NodeParameters, STATE_QOS, WORLD_FRAME,
                                      joint_arrays_or_warn, load_robot, spin_node, stamp_to_s,
                                      validated)
 from cbf_safety.parameters import line_task_config as task_config
@@ -28,7 +27,7 @@ from cbf_safety.parameters import line_task_config as task_config
 NODE = 'nominal_trajectory'
 
 
-class NominalTrajectoryNode(Node):
+class NominalTrajectoryNode(CbfNode):
     """Line task on the predicted robot state; publishes ``/nominal/accel``."""
 
     def __init__(self) -> None:

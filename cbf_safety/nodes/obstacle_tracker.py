@@ -22,13 +22,12 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TransformStamped
-from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.obstacle_tracker import ObstacleTracker
-from cbf_safety.nodes.common import (MOCAP_QOS, NodeParameters, ObstacleStates, STATE_QOS,
+from cbf_safety.nodes.common import (CbfNode, MOCAP_QOS, NodeParameters, ObstacleStates, STATE_QOS,
                                      WORLD_FRAME, diagnostic_status, now_s, obstacle_state_msg,
                                      spin_node, stamp_to_s, validated)
 from cbf_safety.parameters import tracker_config
@@ -48,7 +47,7 @@ def obstacle_names(topics: list[str]) -> list[str]:
     return [topic.strip('/') for topic in topics]
 
 
-class ObstacleTrackerNode(Node):
+class ObstacleTrackerNode(CbfNode):
     """Validates and differentiates mocap samples; publishes ``/obstacle/state``."""
 
     def __init__(self) -> None:

@@ -15,13 +15,12 @@ URDF text on ``/robot_description`` (``std_msgs/String``, latched).
 from __future__ import annotations
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
-from cbf_safety.nodes.common import (LATCHED_QOS, NodeParameters, STATE_QOS,
+from cbf_safety.nodes.common import (CbfNode, LATCHED_QOS, NodeParameters, STATE_QOS,
                                      joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
                                      spin_node, stamp_to_ns, stamp_to_s, urdf_text)
 
@@ -30,7 +29,7 @@ MAX_COMMAND_RATE_HZ = 2000.0
 """Fastest command stream the delay line holds (the largest ``rate`` a node accepts)."""
 
 
-class RobotDriverSimNode(Node):
+class RobotDriverSimNode(CbfNode):
     """Delays the command stream by τ and reports it as ``/joint_states``."""
 
     def __init__(self) -> None:

@@ -58,7 +58,6 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from rclpy.duration import Duration
-from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -67,8 +66,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
                                                ArmSafetyFilterConfig, ObstacleSet)
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
-from cbf_safety.nodes.common import (NodeParameters, ObstacleStates, STATE_QOS, WORLD_FRAME,
-                                     diagnostic_status, joint_arrays, joint_state_msg, load_robot,
+from cbf_safety.nodes.common import (STATE_QOS, WORLD_FRAME, CbfNode, NodeParameters,
+                                     ObstacleStates, diagnostic_status, joint_arrays_or_warn,
+                                     joint_state_msg, load_robot,
                                      now_s, obstacle_states, one_line, per_joint, s_to_stamp,
                                      spin_node, stamp_to_s)
 
@@ -146,7 +146,7 @@ class _Report:
     started: float | None = None  # node-clock time of the first cycle, s
 
 
-class SafetyFilterNode(Node):
+class SafetyFilterNode(CbfNode):
     """Runs eq. (18) at ``rate`` on the predicted state; publishes ``/joint_command``."""
 
     def __init__(self) -> None:
@@ -228,12 +228,10 @@ class SafetyFilterNode(Node):
     # -- inputs
 
     def _on_joint_state(self, msg: JointState) -> None:
-        try:
-            q, v = joint_arrays(msg, self.joint_names)
-        except ValueError as err:
-            self.get_logger().warn(f'/predicted/joint_states ignored: {err}',
-                                   throttle_duration_sec=5.0)
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/predicted/joint_states')
+        if joints is None:
             return
+        q, v = joints
         self.plan = (stamp_to_s(msg.header.stamp), q, v)
         if not self.started:
             self.filter.reset(q, v)
