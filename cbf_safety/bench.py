@@ -489,6 +489,18 @@ def _solvers(m: int, n: int) -> dict[str, Callable[[QPInstance], np.ndarray]]:
 # --------------------------------------------------------------------------- measuring
 
 
+def _rotated(items: dict[str, Any], i: int) -> list[tuple[str, Any]]:
+    """Return the items starting at the i-th, cyclically.
+
+    On each instance a different solver goes first: the first to touch an instance's data
+    pays its cache misses (measured: of two identical shortcut paths, the first took 6 µs
+    longer at the median).
+    """
+    pairs = list(items.items())
+    k = i % len(pairs)
+    return pairs[k:] + pairs[:k]
+
+
 def _stats(times_s: list[float]) -> dict[str, float]:
     us = np.asarray(times_s) * 1e6
     return {'median_us': float(np.median(us)), 'p99_us': float(np.percentile(us, 99)),
@@ -520,7 +532,7 @@ def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str,
     clock = time.perf_counter
     for i, qp in enumerate(instances):
         ref = references[i]
-        for name, solve in solvers.items():
+        for name, solve in _rotated(solvers, i):
             if i >= limits.get(name, len(instances)):
                 continue
             start = clock()
@@ -571,8 +583,8 @@ def bench_step(cycles: list[Cycle], points: int, obstacles: int) -> list[dict[st
     times: dict[str, list[float]] = {name: [] for name in filters}
     statuses: dict[str, dict[str, int]] = {name: {} for name in filters}
     clock = time.perf_counter
-    for cycle, cloud in zip(cycles, clouds):
-        for name, safety in filters.items():
+    for i, (cycle, cloud) in enumerate(zip(cycles, clouds)):
+        for name, safety in _rotated(filters, i):
             safety.q[:] = cycle.chain_q
             safety.v[:] = cycle.chain_v
             start = clock()
