@@ -321,7 +321,7 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
 
 def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
              state_rate_hz: float | None) -> dict[str, Any]:
-    from cbf_safety.live import StopSignals, _started, _write_parameter_file
+    from cbf_safety.live import StopSignals, _write_parameter_file, wait_until_started
     from cbf_safety.parameters import NODES, default_parameters
     load_before = [round(x, 2) for x in os.getloadavg()]
     values = default_parameters()
@@ -339,14 +339,7 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
             for node in PIPELINE:
                 processes.start(node, params_file=param_file)
             subscriber = TimingSubscriber(domain)
-            deadline = time.monotonic() + START_TIMEOUT_S
-            while not all(_started(processes, node) for node in PIPELINE):
-                if stop.wait(0.1):
-                    break
-                if time.monotonic() > deadline:
-                    late = [n for n in PIPELINE if not _started(processes, n)]
-                    raise RuntimeError(f'{", ".join(late)} did not start within '
-                                       f'{START_TIMEOUT_S:.0f} s; see {processes.log_folder}/')
+            wait_until_started(processes, PIPELINE, stop)
             subscriber.spin_for(1.0)  # discovery
             _check_running(processes)
             if not stop.requested:

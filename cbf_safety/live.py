@@ -171,6 +171,24 @@ def _started(processes: NodeProcesses, node: str) -> bool:
                for line in processes.log(node).splitlines())
 
 
+def wait_until_started(processes: NodeProcesses, nodes: tuple[str, ...] | list[str],
+                       stop: StopSignals) -> bool:
+    """Wait until every node has logged its start line; False if a stop was asked for first.
+
+    Raises:
+        RuntimeError: Some node did not start within ``START_TIMEOUT_S`` (names them).
+    """
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while not all(_started(processes, node) for node in nodes):
+        if stop.wait(0.1):
+            return False
+        if time.monotonic() > deadline:
+            late = [node for node in nodes if not _started(processes, node)]
+            raise RuntimeError(f'{", ".join(late)} did not start within '
+                               f'{START_TIMEOUT_S:.0f} s; see {processes.log_folder}/')
+    return True
+
+
 def _run_nodes(processes: NodeProcesses, param_file: Path, play_timeout_s: float,
                startup_s: float, stop: StopSignals) -> None:
     """Start the pipeline and the recorder, then the player; return when it is done or stopped.
@@ -183,14 +201,8 @@ def _run_nodes(processes: NodeProcesses, param_file: Path, play_timeout_s: float
         if stop.requested:
             return
         processes.start(node, params_file=param_file)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while not all(_started(processes, node) for node in nodes):
-        if stop.wait(0.1):
-            return
-        if time.monotonic() > deadline:
-            late = [node for node in nodes if not _started(processes, node)]
-            raise RuntimeError(f'{", ".join(late)} did not start within '
-                               f'{START_TIMEOUT_S:.0f} s; see {processes.log_folder}/')
+    if not wait_until_started(processes, nodes, stop):
+        return
     if stop.wait(startup_s):  # discovery
         return
     for node, process in processes.processes.items():
