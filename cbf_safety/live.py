@@ -141,7 +141,8 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
         raise BadInputError(f'{result} exists already; choose another --out')
     values['bag_recorder'].update(output=str(result),
                                   topics=[recording.topic, *RECORDED])
-    values['bag_player'].update(bag=str(bag))
+    # The recorder subscribes only once it sees the player's publisher: wait for it too.
+    values['bag_player'].update(bag=str(bag), min_subscribers=2)
     param_file = out / 'parameters.yaml'
     _write_parameter_file(param_file, {n: values[n] for n in NODES})
 

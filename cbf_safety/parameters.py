@@ -185,6 +185,9 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       read_only=True),
         ParameterSpec('publish_clock', False, 'publish /clock from the bag time',
                       read_only=True),
+        ParameterSpec('min_subscribers', 1, 'subscriptions every played topic waits for '
+                      '(at most 3 s each) before playing, e.g. 2 for a tracker and a recorder',
+                      1, 100, read_only=True),
     ),
     'bag_recorder': (
         ParameterSpec('output', '', 'rosbag2 folder to write (must not exist)', read_only=True),

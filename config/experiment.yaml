@@ -59,6 +59,7 @@ bag_player:
     loop: false
     start_offset: 0.0
     publish_clock: false
+    min_subscribers: 1        # e.g. 2: the tracker and a recorder, so nothing is missed
 
 bag_recorder:
   ros__parameters:

@@ -606,8 +606,10 @@ def test_ctrl_c_of_a_live_run_leaves_no_process_and_a_readable_bag(tmp_path):
     command stops them: exit 1 with one "interrupted" line, no node left, no traceback
     anywhere, and the recorder's bag closed with what was recorded (every topic there).
     """
-    done, out, stop_s = _interrupt_live_run(tmp_path, signal.SIGINT, 'bag_player', 'playing',
-                                            2.5)
+    # 'subscribers matched': the player sends from then on (it waits for the tracker and the
+    # recorder first, 2-3 s after its 'playing' line).
+    done, out, stop_s = _interrupt_live_run(tmp_path, signal.SIGINT, 'bag_player',
+                                            'subscribers matched', 2.5)
     assert done.returncode == 1
     assert 'interrupted (SIGINT)' in done.stderr and 'Traceback' not in done.stderr, done.stderr
     _no_node_left(out)

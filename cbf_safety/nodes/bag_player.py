@@ -49,7 +49,7 @@ NODE = 'bag_player'
 CLOCK_PERIOD_S = 0.002
 """Wall-time period of /clock between messages when ``publish_clock`` is set, s."""
 SUBSCRIBER_WAIT_S = 3.0
-"""Longest wait for the played topics' subscribers before the first message, s."""
+"""Longest wait per required subscriber (``min_subscribers``) before the first message, s."""
 SETTLE_S = 0.5
 """Wait after every played topic has a subscriber, for the match to complete both ways, s."""
 
@@ -102,6 +102,7 @@ class BagPlayerNode(CbfNode):
         self.rate_factor = float(self.params['rate_factor'])
         self.loop = bool(self.params['loop'])
         self.publish_clock = bool(self.params['publish_clock'])
+        self.min_subscribers = int(self.params['min_subscribers'])
         self.offset_ns = round(float(self.params['start_offset']) * 1e9)
         try:
             self.reader = Reader(Path(bag))
@@ -223,25 +224,32 @@ class BagPlayerNode(CbfNode):
         self.context.try_shutdown()
 
     def _wait_for_subscribers(self) -> None:
-        """Give discovery a moment: wait until every played topic (and /clock) has a subscriber.
+        """Give discovery a moment: wait for ``min_subscribers`` on each played topic.
 
-        A publisher sees a subscription before the subscription has matched the publisher
-        in turn; messages sent in between are lost, so playing starts ``SETTLE_S`` later.
+        (And one on /clock.) A publisher sees a subscription before the subscription has
+        matched the publisher in turn; messages sent in between are lost, so playing starts
+        ``SETTLE_S`` later.
+        A recorder that subscribes once it has seen the player's publisher (to learn the
+        type) comes after the tracker: ``min_subscribers`` 2 waits for both.
         """
-        publishers = {name: t.publisher for name, t in self.topics.items()}
+        publishers = {name: (t.publisher, self.min_subscribers)
+                      for name, t in self.topics.items()}
         if self.clock_pub is not None:
-            publishers['/clock'] = self.clock_pub
+            publishers['/clock'] = (self.clock_pub, 1)
         start = time.monotonic()
-        while time.monotonic() - start < SUBSCRIBER_WAIT_S and not self._stop.is_set():
+        # Per subscriber: the recorder's comes after discovering the player (measured 2.6 s).
+        wait_s = SUBSCRIBER_WAIT_S * self.min_subscribers
+        while time.monotonic() - start < wait_s and not self._stop.is_set():
             if self._type_conflict():
                 return
-            if all(p.get_subscription_count() for p in publishers.values()):
+            if all(p.get_subscription_count() >= count for p, count in publishers.values()):
                 self._stop.wait(SETTLE_S)
                 self.get_logger().info(
                     f'subscribers matched after {time.monotonic() - start:.2f} s')
                 return
             self._stop.wait(0.02)
-        missing = [name for name, p in publishers.items() if not p.get_subscription_count()]
+        missing = [name for name, (p, count) in publishers.items()
+                   if p.get_subscription_count() < count]
         self.get_logger().info(f'playing; no subscriber yet on {", ".join(missing)}')
 
     def _play_once(self) -> int:
