@@ -54,3 +54,19 @@ def test_no_process_outlives_the_run(runs: tuple[dict, dict, Path]) -> None:
     assert param_file.is_file()
     found = subprocess.run(['pgrep', '-f', str(param_file)], capture_output=True, text=True)
     assert found.stdout.strip() == ''
+
+
+def test_the_result_bag_holds_every_played_mocap_sample(runs: tuple[dict, dict, Path]) -> None:
+    """The player waits for the tracker and the recorder: no sample is missing at the start.
+
+    (Before, the recorder's subscription came after playing had begun: up to 1 s was lost.)
+    """
+    from rosbags.highlevel import AnyReader
+    _, _, folder = runs
+
+    def mocap_count(bag: Path) -> int:
+        with AnyReader([bag]) as reader:
+            return sum(c.msgcount for c in reader.connections if c.topic == '/vicon/box/box')
+
+    played = mocap_count(folder / 'slice')
+    assert played > 600 and mocap_count(folder / 'live' / 'result') == played
