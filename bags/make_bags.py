@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cbf_safety.bag_io import ResultBagWriter, stamp_fields
+from cbf_safety.bag_io import ResultBagWriter
 
 TOPIC = '/vicon/box/box'
 FRAME_ID = 'world'
@@ -316,16 +316,7 @@ def write_bag(folder: Path, samples: Samples) -> None:
         bag.add_topic(TOPIC, MSGTYPE)
         for stamp, log, pos, q in zip(samples.stamps_ns, samples.log_ns, samples.positions,
                                       samples.quaternions):
-            msg = bag.message(
-                MSGTYPE,
-                header={'stamp': stamp_fields(int(stamp)), 'frame_id': FRAME_ID},
-                child_frame_id=CHILD_FRAME_ID,
-                transform={
-                    'translation': {'x': float(pos[0]), 'y': float(pos[1]), 'z': float(pos[2])},
-                    'rotation': {'x': float(q[0]), 'y': float(q[1]), 'z': float(q[2]),
-                                 'w': float(q[3])},
-                })
-            bag.write(TOPIC, int(log), msg)
+            bag.write_transform(TOPIC, int(log), int(stamp), pos, q, FRAME_ID, CHILD_FRAME_ID)
 
 
 def build(name: str, out_dir: Path) -> dict[str, float]:

@@ -399,6 +399,28 @@ class ResultBagWriter:
         """
         return build_message(msgtype, fields)
 
+    def write_transform(self, topic: str, log_ns: int, stamp_ns: int, translation: Any,
+                        rotation: Any = (0.0, 0.0, 0.0, 1.0), frame_id: str = 'world',
+                        child_frame_id: str = 'vicon/box/box') -> None:
+        """Write one ``geometry_msgs/TransformStamped`` (a mocap sample, vicon_bridge style).
+
+        Args:
+            topic: A topic added with that type.
+            log_ns: Bag (receive) time, ns.
+            stamp_ns: Header stamp, ns.
+            translation: (x, y, z) in m.
+            rotation: Quaternion (x, y, z, w).
+            frame_id: Header frame.
+            child_frame_id: The tracked body's frame.
+        """
+        x, y, z = (float(c) for c in translation)
+        qx, qy, qz, qw = (float(c) for c in rotation)
+        self.write(topic, int(log_ns), self.message(
+            TRANSFORM_STAMPED, header={'stamp': stamp_fields(int(stamp_ns)), 'frame_id': frame_id},
+            child_frame_id=child_frame_id,
+            transform={'translation': {'x': x, 'y': y, 'z': z},
+                       'rotation': {'x': qx, 'y': qy, 'z': qz, 'w': qw}}))
+
     def flush(self) -> None:
         """Put every message written so far on disk as complete MCAP chunks.
 

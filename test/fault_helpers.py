@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from cbf_safety.bag_io import ResultBagWriter, read_obstacle_recording, stamp_fields
+from cbf_safety.bag_io import ResultBagWriter, read_obstacle_recording
 from cbf_safety.core.closed_loop import ExperimentConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,12 +58,7 @@ def write_pieces(folder: Path, pieces: Sequence[tuple[float, float]],
     with ResultBagWriter(folder) as bag:
         bag.add_topic(OBSTACLE_TOPIC, 'geometry_msgs/msg/TransformStamped')
         for stamp, log, p in samples:
-            bag.write(OBSTACLE_TOPIC, round(log * 1e9), bag.message(
-                'geometry_msgs/msg/TransformStamped',
-                header={'stamp': stamp_fields(round(stamp * 1e9)), 'frame_id': 'world'},
-                child_frame_id='vicon/box/box',
-                transform={'translation': dict(zip('xyz', map(float, p))),
-                           'rotation': {'w': 1.0}}))
+            bag.write_transform(OBSTACLE_TOPIC, round(log * 1e9), round(stamp * 1e9), p)
     return folder
 
 

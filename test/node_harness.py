@@ -15,7 +15,7 @@ import os
 import subprocess
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -99,3 +99,15 @@ class RosProbe:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def ros_session(log_folder: Path) -> Iterator[tuple[NodeProcesses, RosProbe]]:
+    """Node processes and a probe node on a private domain; both torn down (a fixture body)."""
+    domain = private_domain()
+    processes = NodeProcesses(domain, log_folder)
+    probe = RosProbe(domain)
+    try:
+        yield processes, probe
+    finally:
+        processes.stop_all()
+        probe.close()

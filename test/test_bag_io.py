@@ -32,11 +32,8 @@ URDF = '<robot name="r"><link name="base_link"/></robot>'
 def _tf(bag, topic, k, frame='world'):
     """Write the k-th TransformStamped of a test track on topic."""
     stamp = T0_NS + k * 10_000_000
-    bag.write(topic, stamp + 3_000_000, bag.message(
-        TS, header={'stamp': stamp_fields(stamp), 'frame_id': frame},
-        child_frame_id='vicon/box/box',
-        transform={'translation': {'x': 1.0 + 0.01 * k, 'y': -0.5, 'z': 0.25 * k},
-                   'rotation': {'w': 1.0}}))
+    bag.write_transform(topic, stamp + 3_000_000, stamp, (1.0 + 0.01 * k, -0.5, 0.25 * k),
+                        frame_id=frame)
 
 
 def write_small_bag(folder: Path) -> Path:

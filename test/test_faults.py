@@ -43,7 +43,7 @@ from cbf_safety.core.closed_loop import ExperimentConfig
 from cbf_safety.parameters import load_parameter_file
 from fault_helpers import (OBSTACLE_TOPIC, WALK_AROUND, clearances, command_arrays,
                            diagnostics_of, write_pieces)
-from node_harness import CONFIG, NodeProcesses, RosProbe, private_domain
+from node_harness import CONFIG, NodeProcesses, RosProbe, private_domain, ros_session
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
             'obstacle_tracker')
@@ -66,14 +66,7 @@ DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
 @pytest.fixture
 def ros(tmp_path: Path) -> Iterator[tuple[NodeProcesses, RosProbe]]:
     """Node processes and the test's probe node on a private domain; both torn down."""
-    domain = private_domain()
-    processes = NodeProcesses(domain, tmp_path / 'logs')
-    probe = RosProbe(domain)
-    try:
-        yield processes, probe
-    finally:
-        processes.stop_all()
-        probe.close()
+    yield from ros_session(tmp_path / 'logs')
 
 
 class Recording:

@@ -26,10 +26,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from cbf_safety.bag_io import ResultBagWriter, stamp_fields
+from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.closed_loop import ExperimentConfig
 from cbf_safety.parameters import NODES, START_POSITIONS, load_parameter_file, specs_for
-from node_harness import CONFIG, ROOT, NodeProcesses, RosProbe, private_domain
+from node_harness import CONFIG, ROOT, NodeProcesses, RosProbe, ros_session
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -41,14 +41,7 @@ RATE_HZ = 125.0  # safety_filter rate in config/experiment.yaml
 @pytest.fixture
 def ros(tmp_path: Path) -> Iterator[tuple[NodeProcesses, RosProbe]]:
     """Node processes and the test's probe node on a private domain; both torn down."""
-    domain = private_domain()
-    processes = NodeProcesses(domain, tmp_path)
-    probe = RosProbe(domain)
-    try:
-        yield processes, probe
-    finally:
-        processes.stop_all()
-        probe.close()
+    yield from ros_session(tmp_path)
 
 
 def stamp_s(msg) -> float:
@@ -89,13 +82,8 @@ def write_track_bag(folder: Path, seconds: float, rate_hz: float,
                       bag.message('std_msgs/msg/String', data='lead-in'))
         for i in range(count):
             stamp = start_ns + round(i * 1e9 / rate_hz)
-            msg = bag.message('geometry_msgs/msg/TransformStamped',
-                              header={'stamp': stamp_fields(stamp), 'frame_id': 'world'},
-                              child_frame_id='vicon/box/box',
-                              transform={'translation': {'x': 1.0 + 0.1 * i / rate_hz,
-                                                         'y': 0.0, 'z': 0.5},
-                                         'rotation': {'w': 1.0}})
-            bag.write('/vicon/box/box', stamp + 3_000_000, msg)
+            bag.write_transform('/vicon/box/box', stamp + 3_000_000, stamp,
+                                (1.0 + 0.1 * i / rate_hz, 0.0, 0.5))
     return count
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from cbf_safety.bag_io import ResultBagWriter, read_obstacle_recording, stamp_fields
+from cbf_safety.bag_io import ResultBagWriter, read_obstacle_recording
 from cbf_safety.cli import main
 from cbf_safety.replay import MARKER_EVERY, TOPICS
 
@@ -29,12 +29,7 @@ def write_slice(source: Path, folder: Path, start_s: float, stop_s: float,
         writer.add_topic(topic, 'geometry_msgs/msg/TransformStamped')
         for stamp, log_stamp, p in zip(recording.stamps_s[keep], recording.log_stamps_s[keep],
                                        recording.positions[keep]):
-            writer.write(topic, int(log_stamp * 1e9), writer.message(
-                'geometry_msgs/msg/TransformStamped',
-                header={'stamp': stamp_fields(int(stamp * 1e9)), 'frame_id': 'world'},
-                child_frame_id='vicon/box/box',
-                transform={'translation': dict(zip('xyz', map(float, p))),
-                           'rotation': {'w': 1.0}}))
+            writer.write_transform(topic, int(log_stamp * 1e9), int(stamp * 1e9), p)
     return folder
 
 
