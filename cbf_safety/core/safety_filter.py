@@ -36,7 +36,7 @@ import enum
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import proxsuite
@@ -457,9 +457,30 @@ class SafetyFilterQP:
         return u
 
     @staticmethod
-    def _grow(rows: np.ndarray, missing: np.ndarray, rounds: int) -> np.ndarray | None:
-        """Return the next row set of a screened solve: with the missing rows, or all (None)."""
-        return np.union1d(rows, missing) if rounds < SCREEN_ROUNDS else None
+    def _screened(candidates: np.ndarray | None,
+                  solve_rows: Callable[[np.ndarray | None], tuple[Any, int, bool]],
+                  violated_rows: Callable[[Any], np.ndarray]
+                  ) -> tuple[Any, np.ndarray | None, int]:
+        """Solve on a growing row set: ``candidates``, plus the rows each answer breaks.
+
+        ``solve_rows(rows)`` solves on those rows (None: all) and returns (result,
+        iterations, done); ``violated_rows(result)`` lists the rows the result breaks. After
+        :data:`SCREEN_ROUNDS` screened solves the whole problem is solved.
+
+        Returns:
+            (the last result, the rows it was solved on, iterations of all solves).
+        """
+        rows, rounds, total = candidates, 0, 0
+        while True:
+            rounds += 1
+            result, iterations, done = solve_rows(rows)
+            total += iterations
+            if done or rows is None:
+                return result, rows, total
+            missing = np.setdiff1d(violated_rows(result), rows)
+            if not missing.size:  # the broken rows were in the QP: the solver's error
+                return result, rows, total
+            rows = np.union1d(rows, missing) if rounds < SCREEN_ROUNDS else None
 
     def _solve_main(self, h: np.ndarray, g: np.ndarray, a: np.ndarray, b: np.ndarray,
                     lower: np.ndarray, upper: np.ndarray, candidates: np.ndarray | None
@@ -470,26 +491,20 @@ class SafetyFilterQP:
         with the margins of x in ``self._margin``.
         """
         m, tol = a.shape[0], self.settings.feasibility_tol
-        total, rounds, rows = 0, 0, candidates
-        while True:
-            rounds += 1
+
+        def solve_rows(rows: np.ndarray | None) -> tuple[Any, int, bool]:
             a_sel, b_sel = (a, b) if rows is None else (a[rows], b[rows])
             workspace = self._workspace(a_sel.shape[0])
             workspace.load(a_sel, b_sel)
             x, solved, iterations = workspace.main.solve(h, g, workspace.c, workspace.lower_c,
                                                          lower, upper)
             self._solves += 1
-            total += iterations
             violation = self._check(x, a, b, lower, upper)
-            if violation <= tol or rows is None:
-                break
-            if not solved:  # infeasible on fewer rows: infeasible on all of them
-                break
-            missing = np.flatnonzero(self._margin[:m] < -tol)
-            missing = missing[~np.isin(missing, rows)]
-            if not missing.size:  # the violated rows were in the QP: the solver's error
-                break
-            rows = self._grow(rows, missing, rounds)
+            # Infeasible on fewer rows is infeasible on all of them: done either way.
+            return (x, solved, violation, workspace), iterations, violation <= tol or not solved
+
+        (x, solved, violation, workspace), _, total = self._screened(
+            candidates, solve_rows, lambda _: np.flatnonzero(self._margin[:m] < -tol))
         if violation > tol:
             workspace.main.reset()
         return x, solved, total, violation
@@ -503,19 +518,15 @@ class SafetyFilterQP:
         Returns (u clipped into the box, slack per row in units of the row, iterations, ok).
         """
         m, tol = a_soft.shape[0], self.settings.feasibility_tol
-        total, rounds, rows = 0, 0, candidates
-        while True:
-            rounds += 1
+
+        def solve_rows(rows: np.ndarray | None) -> tuple[Any, int, bool]:
             a_sel, b_sel = (a_soft, b_soft) if rows is None else (a_soft[rows], b_soft[rows])
             u, slack_sel, iterations, ok = self._relaxed_once(h, g, a_sel, b_sel, lower, upper)
-            total += iterations
-            if not ok or rows is None:
-                break
-            missing = np.flatnonzero(a_soft @ u - b_soft < -tol)
-            missing = missing[~np.isin(missing, rows)]
-            if not missing.size:
-                break
-            rows = self._grow(rows, missing, rounds)
+            return (u, slack_sel, ok), iterations, not ok
+
+        (u, slack_sel, ok), rows, total = self._screened(
+            candidates, solve_rows, lambda result: np.flatnonzero(a_soft @ result[0] - b_soft
+                                                                  < -tol))
         if rows is None:
             return u, slack_sel, total, ok
         slack = np.zeros(m)
