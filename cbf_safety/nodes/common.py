@@ -55,6 +55,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
+from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
 from cbf_safety.parameters import ParameterSpec, specs_for
 
@@ -415,25 +416,6 @@ def joint_arrays_or_warn(node: Node, msg: JointState, names: list[str], topic: s
     except ValueError as err:
         node.get_logger().warn(f'{topic} ignored: {err}', throttle_duration_sec=5.0)
         return None
-
-
-@dataclass(frozen=True)
-class ObstacleStates:
-    """Obstacle points of one ``MultiDOFJointTrajectory`` (INTERFACES.md), SI, world frame.
-
-    Attributes:
-        stamp_s: time the estimates refer to, s.
-        names: obstacle names.
-        positions: (k, 3) m.
-        velocities: (k, 3) m/s.
-        accelerations: (k, 3) m/s².
-    """
-
-    stamp_s: float
-    names: list[str]
-    positions: np.ndarray
-    velocities: np.ndarray
-    accelerations: np.ndarray
 
 
 def obstacle_state_msg(states: ObstacleStates) -> MultiDOFJointTrajectory:
