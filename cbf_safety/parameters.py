@@ -22,6 +22,7 @@ from cbf_safety.core.errors import BadInputError, ConfigError
 from cbf_safety.core.nominal_task import LineTaskConfig
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint
+from cbf_safety.core.supervisor import SupervisorConfig
 
 #: Start pose of the default experiment: flange on line_start, pointing down (solved with
 #: cbf_safety.core.inverse_kinematics.solve_pose; test/test_parameters.py re-solves it).
@@ -47,6 +48,8 @@ class ParameterSpec:
         read_only: True where a change at run time makes no sense.
         low_exclusive: the value must be strictly above ``low`` (checked by the node,
             since ROS ranges are inclusive).
+        tighten_only: a safety limit: at run time it may only be lowered, never raised above
+            its start value (each element of an array against the start's).
     """
 
     name: str
@@ -56,6 +59,7 @@ class ParameterSpec:
     high: float | None = None
     read_only: bool = False
     low_exclusive: bool = False
+    tighten_only: bool = False
 
     def check(self, value: Any) -> str | None:
         """Return why ``value`` is not acceptable, or None when it is."""
@@ -93,6 +97,16 @@ class ParameterSpec:
         return None
 
 
+MAX_TIMEOUT_S = 0.5
+"""Largest ``obstacle_timeout`` and ``stale_timeout``, s.
+
+Data older than a timeout are still trusted, and after it the robot needs
+q̇_max/q̈_max = 0.25 s (the default limits) to stop: a person walking at 1.6 m/s (the approach
+speed of ISO 13855) covers 1.6 m/s × (0.5 + 0.25) s = 1.2 m unseen at this bound, more than the
+clearance the barrier keeps at any speed of the experiment (the default 0.25 s: 0.8 m). The
+delay predictor extrapolates an obstacle at most max(0.5, τ + 0.25) s ahead, so a longer
+timeout would also outlive the prediction it guards."""
+
 _CP_NAMES = [name for name, _ in DEFAULT_CONTROL_POINTS]
 _CP_RADII = [radius for _, radius in DEFAULT_CONTROL_POINTS]
 _FILTER = ArmSafetyFilterConfig()
@@ -110,8 +124,9 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('sample_period', _TRACKER.period_s, 'nominal mocap period [s]', 1e-4, 1.0,
                       read_only=True),
         ParameterSpec('stale_timeout', _TRACKER.stale_timeout_s,
-                      'an obstacle without a sample for this long is stale [s]', 0.0, 10.0,
-                      low_exclusive=True),
+                      'an obstacle without a sample for this long is stale; keep it below '
+                      "the filter's obstacle_timeout [s]", 0.0, MAX_TIMEOUT_S,
+                      low_exclusive=True, tighten_only=True),
         ParameterSpec('max_speed', _TRACKER.max_speed,
                       'fastest plausible obstacle; larger jumps are rejected [m/s]', 0.0, 100.0,
                       low_exclusive=True),
@@ -153,20 +168,23 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('safety_margin', _FILTER.safety_margin,
                       'added to the radii inside the filter only [m]', 0.0, 1.0),
         ParameterSpec('max_joint_velocity', [float(_FILTER.max_joint_velocity)],
-                      'joint velocity limit, one value or one per joint [rad/s]', 0.0, 20.0,
-                      low_exclusive=True),
+                      'joint velocity limit, one value or one per joint, at most the '
+                      "URDF's [rad/s]", 0.0, 20.0, low_exclusive=True, tighten_only=True),
         ParameterSpec('max_joint_acceleration', [float(_FILTER.max_joint_acceleration)],
                       'joint acceleration limit, one value or one per joint [rad/s^2]',
-                      0.0, 200.0, low_exclusive=True),
+                      0.0, 200.0, low_exclusive=True, tighten_only=True),
         ParameterSpec('rate', 1.0 / _FILTER.period_s, 'control rate [Hz]', 1.0, 2000.0,
                       read_only=True),
         ParameterSpec('obstacle_timeout', 0.25,
-                      'older obstacle estimates bring the robot to a stop [s]', 0.0, 10.0,
-                      low_exclusive=True),
+                      'older inputs (obstacle, joint state, nominal) bring the robot to a '
+                      'stop [s]', 0.0, MAX_TIMEOUT_S, low_exclusive=True, tighten_only=True),
         ParameterSpec('task_frame', 'tool0', 'frame whose acceleration u_des is',
                       read_only=True),
         ParameterSpec('qp_solver', _FILTER.settings.qp_solver,
                       "QP solver of the filter: 'proxqp' or 'daqp' (exact, faster)",
+                      read_only=True),
+        ParameterSpec('input_log', '', 'JSON-lines file to write every input and cycle the '
+                      'supervisor sees, for an exact offline replay; empty for none',
                       read_only=True),
     ),
     'robot_driver_sim': (
@@ -291,6 +309,36 @@ def filter_config(values: dict[str, Any]) -> ArmSafetyFilterConfig:
         max_joint_acceleration=_joint_values(values['max_joint_acceleration']),
         period_s=1.0 / float(values['rate']),
         settings=replace(ArmSafetyFilterConfig().settings, qp_solver=str(values['qp_solver'])))
+
+
+def supervisor_config(values: dict[str, Any]) -> SupervisorConfig:
+    """Build the per-cycle supervisor's configuration from ``safety_filter``'s values."""
+    return SupervisorConfig(delay_s=float(values['delay']),
+                            obstacle_timeout_s=float(values['obstacle_timeout']))
+
+
+def tightened(spec: ParameterSpec, start: Any, value: Any) -> str | None:
+    """Why a run-time ``value`` of a ``tighten_only`` limit is refused, or None.
+
+    Each element must be at most the start value's (a single start value bounds every
+    element; a single new value must be at most every start element).
+    """
+    if not spec.tighten_only:
+        return None
+    new = np.atleast_1d(np.asarray(value, dtype=float))
+    old = np.atleast_1d(np.asarray(start, dtype=float))
+    if new.size != old.size and 1 not in (new.size, old.size):
+        return None  # a length mismatch is the filter's to refuse, with its own reason
+    if np.any(new > old):
+        return (f'{spec.name} may only be lowered at run time (a safety limit): '
+                f'{_plain(value)} exceeds the start value {_plain(start)}')
+    return None
+
+
+def _plain(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(f'{float(v):g}' for v in value) + ']'
+    return f'{float(value):g}'
 
 
 def control_points(values: dict[str, Any]) -> tuple[ControlPoint, ...]:

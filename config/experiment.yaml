@@ -46,6 +46,7 @@ safety_filter:
     obstacle_timeout: 0.25    # [s]
     task_frame: tool0
     qp_solver: proxqp         # or daqp: exact and ~2x faster (cbf_safety bench)
+    input_log: ''             # JSON-lines journal of the supervisor's inputs (exact replay)
 
 robot_driver_sim:
   ros__parameters:

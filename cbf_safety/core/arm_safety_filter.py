@@ -16,6 +16,7 @@ takes effect (Section VII-B) or, without the predictor, the measured one.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -140,17 +141,23 @@ class ArmSafetyFilter:
         self.v = np.zeros(n)
         self._eye = np.eye(n)
 
+    def check(self, config: ArmSafetyFilterConfig) -> tuple[np.ndarray, np.ndarray]:
+        """Return the per-joint (q̇_max, q̈_max) of ``config``; raise ConfigError if unusable."""
+        n = self.n
+        return (_per_joint('max_joint_velocity', config.max_joint_velocity, n),
+                _per_joint('max_joint_acceleration', config.max_joint_acceleration, n))
+
     def configure(self, config: ArmSafetyFilterConfig) -> None:
         """Apply new parameters (e.g. γ changed at run time); the state is kept."""
-        n = self.n
         # Validate everything before changing anything: a refused config leaves the old one.
-        max_velocity = _per_joint('max_joint_velocity', config.max_joint_velocity, n)
-        max_acceleration = _per_joint('max_joint_acceleration', config.max_joint_acceleration, n)
+        max_velocity, max_acceleration = self.check(config)
+        n = self.n
         self.config = config
         self.max_velocity, self.max_acceleration = max_velocity, max_acceleration
         self._weights = np.array([1.0, 1.0, 1.0] + [config.rotation_weight] * 3)
         self._barriers: dict[int, DistanceVelocityBarrier] = {}
         # Constants of the hot path (step), derived once per configuration.
+        self._dt = config.period_s
         self._inv_dt = 1.0 / config.period_s
         self._neg_max_acceleration = -self.max_acceleration
         self._neg_max_velocity = -self.max_velocity
@@ -171,6 +178,18 @@ class ArmSafetyFilter:
         self.q = np.array(q, dtype=float).reshape(self.n)
         self.v = np.zeros(self.n) if v is None else np.array(v, dtype=float).reshape(self.n)
         self.qp.reset()
+
+    def set_step(self, dt_s: float | None) -> None:
+        """Use Δt = ``dt_s`` (None: the nominal period) for the next step or brake, s.
+
+        The supervisor passes the time since the previous command, so the velocity a driver
+        computes from two commands' stamps is the one the box of :meth:`acceleration_box`
+        bounds, whatever the cycles' jitter.
+        """
+        dt = self.config.period_s if dt_s is None else float(dt_s)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f'integration step must be > 0 s, got {dt_s!r}')
+        self._dt, self._inv_dt = dt, 1.0 / dt
 
     def acceleration_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on q̈ from |q̈| ≤ q̈_max and |q̇ + q̈Δt| ≤ q̇_max at the chain's q̇.
@@ -193,7 +212,7 @@ class ArmSafetyFilter:
         return np.clip(-self.v * self._inv_dt, lower, upper)
 
     def step(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
-             u_des: ArrayLike) -> ArmCommand:
+             u_des: ArrayLike, dt_s: float | None = None) -> ArmCommand:
         """Filter one cycle and advance the command chain.
 
         Args:
@@ -201,9 +220,11 @@ class ArmSafetyFilter:
             plan_v: (n,) joint velocities there, rad/s.
             obstacles: obstacle points, predicted to the same time.
             u_des: (6,) desired task-frame acceleration [m/s²; rad/s²].
+            dt_s: integration step Δt, s (None: the nominal period; see :meth:`set_step`).
         """
         start = time.perf_counter()
         cfg = self.config
+        self.set_step(dt_s)
         snap = self.robot.snapshot(plan_q, plan_v)
         # Task term of eq. (18): H = JᵀWJ + λI, g = −JᵀW(u_des − J̇q̇) + λ k_d q̇.
         jac = snap.task_jacobian
@@ -246,22 +267,23 @@ class ArmSafetyFilter:
         result = self.qp.solve(hessian, gradient, a_all, b_all, lower, upper,
                                stop=self.brake_acceleration, relaxed_rows=relaxed)
         qdd = result.u
-        dt = cfg.period_s
+        dt = self._dt
         self.q = self.q + self.v * dt + (0.5 * dt * dt) * qdd
         self.v = self.v + qdd * dt
         return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result, barrier, distance,
                           time.perf_counter() - start)
 
-    def brake(self) -> ArmCommand:
-        """Advance the chain with the strongest stop (stale data: no QP is trusted)."""
+    def brake(self, dt_s: float | None = None, reason: str = 'stale data') -> ArmCommand:
+        """Advance the chain with the strongest stop (no QP is trusted), Δt = ``dt_s``."""
         start = time.perf_counter()
+        self.set_step(dt_s)
         qdd = self.brake_acceleration()
-        dt = self.config.period_s
+        dt = self._dt
         self.q = self.q + self.v * dt + 0.5 * qdd * dt * dt
         self.v = self.v + qdd * dt
         k = len(self._radii)
         result = FilterResult(u=qdd, status=FilterStatus.STOP, solve_time_s=0.0,
                               active_rows=np.zeros(0, dtype=int), slack=np.zeros(0),
-                              max_violation=0.0, iterations=0, reason='stale data')
+                              max_violation=0.0, iterations=0, reason=reason)
         return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result,
                           np.full(k, np.nan), np.full(k, np.nan), time.perf_counter() - start)

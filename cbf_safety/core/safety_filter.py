@@ -323,6 +323,11 @@ class SafetyFilterQP:
         self._workspaces: dict[int, _Workspace] = {}
         self._allocate(max(int(max_rows), 1))
 
+    @property
+    def solver(self) -> str:
+        """Name of the solver that runs (a key of :data:`QP_SOLVERS`)."""
+        return next(name for name, backend in _BACKENDS.items() if backend is self._backend)
+
     def _allocate(self, m: int) -> None:
         self.max_rows = m
         self._margin = np.zeros(m + 2 * self.n)

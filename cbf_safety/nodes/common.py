@@ -33,7 +33,6 @@ import os
 import signal
 import sys
 import tempfile
-from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 import numpy as np
@@ -57,7 +56,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
-from cbf_safety.parameters import ParameterSpec, specs_for
+from cbf_safety.parameters import ParameterSpec, specs_for, tightened
 
 MOCAP_QOS: QoSProfile = qos_profile_sensor_data
 """Motion-capture input: best effort, keep last 5 (see the module docstring)."""
@@ -207,6 +206,8 @@ class NodeParameters:
             reason = self._refusal or ' '.join(str(err).split())
             raise ConfigError(f'parameter refused: {reason}') from None
         self.values = {p.name: plain_value(p.value) for p in declared}
+        self.start = dict(self.values)
+        """The start values (``tighten_only`` limits may not rise above them)."""
         node.add_post_set_parameters_callback(self._on_post_set)
 
     def __getitem__(self, name: str) -> Any:
@@ -225,6 +226,8 @@ class NodeParameters:
                 continue
             value = plain_value(parameter.value)
             reason = spec.check(value)
+            if not reason and self.values:  # at run time: safety limits only go down
+                reason = tightened(spec, self.start[spec.name], value)
             if reason:
                 self._refusal = reason
                 return SetParametersResult(successful=False, reason=reason)

@@ -1,32 +1,32 @@
 """``safety_filter``: the eq. (18) CBF safety filter at the robot's command rate.
 
-The "CBF-based safety optimization" block of Fig. 11 (Section VII). A timer at ``rate`` (the
-node clock, so ``use_sim_time`` is honoured) runs one cycle of the core
-:class:`ArmSafetyFilter` at time t:
+The "CBF-based safety optimization" block of Fig. 11 (Section VII). The node is translation
+around the core :class:`~cbf_safety.core.supervisor.CycleSupervisor`, the same object the
+offline replay runs: each input message goes to it (``/predicted/joint_states`` as the plan,
+``/joint_states`` as the measured robot, ``/predicted/obstacle_state``, ``/nominal/accel``,
+and the number of publishers on ``/joint_command``, counted at 10 Hz), and a timer at
+``rate`` on the node clock (``use_sim_time`` honoured) asks it for the cycle's decision:
+the QP of eq. (18), or a brake when inputs are stale (``obstacle_timeout``), an obstacle is
+unconfirmed or conflicting, or another node publishes commands; the chain re-anchored to
+the robot when it lost touch with it. See the supervisor's module for the rules. The
+command goes out on ``/joint_command`` (positions and velocities in URDF order, what
+FANUC's Remote Motion Interface would stream), h per control point on
+``/safety_filter/barrier``.
 
-1. inputs, all referring to t + τ, the time a command sent now takes effect (Section VII-B):
-   the newest ``/predicted/joint_states``, ``/predicted/obstacle_state`` (carried from its
-   stamp to t + τ with its velocity and acceleration, a few ms; when the mocap stream
-   pauses for more than ``CARRY_LIMIT_S``, held and moved on at constant velocity, both
-   kept clear of, rather than extrapolated along a guessed path) and ``/nominal/accel``
-   (u_des);
-2. when any of them is older than ``obstacle_timeout`` (its stamp against t + τ), or none
-   has arrived yet, no QP is trusted: :meth:`ArmSafetyFilter.brake` (which holds once
-   stopped); otherwise :meth:`ArmSafetyFilter.step`, the QP with the barrier rows of
-   eq. (17) for every control point and obstacle;
-3. the integrated command goes out on ``/joint_command`` (positions and velocities in URDF
-   order, what FANUC's Remote Motion Interface would stream), h per control point on
-   ``/safety_filter/barrier``.
+``/diagnostics`` (10 Hz) summarises the cycles since the last report: level OK (every QP
+optimal), WARN (relaxed QP, stale data, an unconfirmed obstacle, waiting for data) or ERROR
+(the stop fallback, a conflict); key-values ``gamma``, ``min_h`` (smallest h),
+``solve_time_us`` (largest QP solve time), ``active_constraints`` (of the last QP),
+``fallback`` (the worst status), ``<status>_cycles``, ``rate_hz`` and ``late_cycles``
+(cycles more than 1.5 periods after the previous one), both on the node clock,
+``step_time_us`` (largest whole filter step), ``reanchored``, ``command_publishers`` and
+``qp_solver`` (the solver that runs). ``/safety_filter/markers`` (10 Hz) shows the
+control-point spheres coloured by h, the obstacle now and the predicted obstacle the filter
+used.
 
-The command chain starts at the first predicted joint state. ``/diagnostics`` (10 Hz)
-summarises the cycles since the last report: level OK (every QP optimal), WARN (relaxed QP,
-stale data, waiting for data) or ERROR (the stop fallback); key-values ``gamma``, ``min_h``
-(smallest h), ``solve_time_us`` (largest QP solve time), ``active_constraints`` (of the last
-QP), ``fallback`` (the worst of optimal/relaxed/stale/stop), ``rate_hz`` and
-``late_cycles`` (cycles more than 1.5 periods after the previous one), both on the node
-clock, and ``step_time_us`` (largest whole filter step). ``/safety_filter/markers`` (10 Hz)
-shows the control-point spheres coloured by h, the obstacle now and the predicted obstacle
-the filter used.
+With ``input_log`` set, every input and cycle call the supervisor sees is written to that
+file as JSON lines (:func:`cbf_safety.core.supervisor.replay_journal` reproduces the run's
+commands from it exactly).
 
 ``/safety_filter/timing`` (``sensor_msgs/TimeReference``, one per command, published right
 after it) says which obstacle data each command used: ``header.stamp`` is the command's own
@@ -48,9 +48,9 @@ a value the core refuses is refused with its reason and the old value kept.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -63,29 +63,19 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
-                                               ArmSafetyFilterConfig, ObstacleSet)
-from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
+from cbf_safety.core.errors import CbfSafetyError, ConfigError
+from cbf_safety.core.supervisor import (STATUS_LEVELS, STATUSES, CycleSupervisor,
+                                        DecisionSummary)
 from cbf_safety.nodes.common import (STATE_QOS, WORLD_FRAME, CbfNode, NodeParameters,
-                                     ObstacleStates, diagnostic_status, joint_arrays_or_warn,
-                                     joint_state_msg, load_robot,
-                                     now_s, obstacle_states, one_line, per_joint, s_to_stamp,
+                                     diagnostic_status, joint_arrays_or_warn, joint_state_msg,
+                                     load_robot, now_s, obstacle_states, one_line, s_to_stamp,
                                      spin_node, stamp_to_s)
+from cbf_safety.parameters import filter_config, supervisor_config
 
 NODE = 'safety_filter'
 REPORT_RATE_HZ = 10.0
 """Rate of /diagnostics and /safety_filter/markers, Hz."""
-
-FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
-"""The fallback key-value, from best to worst."""
-_LEVELS = {'optimal': DiagnosticStatus.OK, 'relaxed': DiagnosticStatus.WARN,
-           'stale': DiagnosticStatus.WARN, 'stop': DiagnosticStatus.ERROR}
-
-CARRY_LIMIT_S = 0.03
-"""Oldest obstacle prediction carried on with its acceleration, s (three 100 Hz mocap periods).
-
-Older ones are held and moved on at constant velocity instead (see
-:meth:`SafetyFilterNode._obstacles_at`)."""
 
 SOURCE_HISTORY = 32
 """Tracker estimates kept to find the sample behind a prediction (0.32 s of 100 Hz mocap)."""
@@ -117,37 +107,14 @@ def made_from(prediction: MotionKey, estimate: MotionKey) -> bool:
 H_GREEN_M = 0.3
 """Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
 
+PUBLISHER_CHECK_PERIOD_S = 0.1
+"""How often the publishers on /joint_command are counted, s."""
 
-def filter_config(values: dict[str, Any], n_joints: int) -> ArmSafetyFilterConfig:
-    """Build the core filter's configuration from the node's parameter values."""
-    return replace(
-        ArmSafetyFilterConfig(), gamma=float(values['gamma']), a_max=float(values['a_max']),
-        obstacle_radius=float(values['obstacle_radius']),
-        safety_margin=float(values['safety_margin']),
-        max_joint_velocity=per_joint('max_joint_velocity', values['max_joint_velocity'],
-                                     n_joints),
-        max_joint_acceleration=per_joint('max_joint_acceleration',
-                                         values['max_joint_acceleration'], n_joints),
-        period_s=1.0 / float(values['rate']))
-
-
-@dataclass
-class _Report:
-    """What the cycles since the last /diagnostics had."""
-
-    cycles: int = 0
-    worst: str = 'optimal'
-    message: str = ''
-    min_h: float = math.inf
-    solve_us: float = 0.0
-    step_us: float = 0.0
-    late: int = 0
-    counts: dict[str, int] = field(default_factory=dict)
-    started: float | None = None  # node-clock time of the first cycle, s
+_LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
 
 
 class SafetyFilterNode(CbfNode):
-    """Runs eq. (18) at ``rate`` on the predicted state; publishes ``/joint_command``."""
+    """Runs the supervisor and eq. (18) at ``rate``; publishes ``/joint_command``."""
 
     def __init__(self) -> None:
         super().__init__(NODE)
@@ -157,30 +124,30 @@ class SafetyFilterNode(CbfNode):
                                 values['control_point_radii'], values['task_frame'])
         self.joint_names = list(self.robot.joint_names)
         self.point_names = [p.name for p in self.robot.control_points]
-        self.filter = ArmSafetyFilter(self.robot, filter_config(values, self.robot.n),
+        problem = self._beyond_urdf(values)
+        if problem:
+            raise ConfigError(problem)
+        self.filter = ArmSafetyFilter(self.robot, filter_config(values),
                                       np.zeros(self.robot.n))
+        self._journal_file = None
+        journal = None
+        if values['input_log']:
+            self._journal_file = open(values['input_log'], 'w', encoding='utf-8')
+            journal = self._write_journal
+        self.supervisor = CycleSupervisor(self.filter, supervisor_config(values), journal)
         self.params.validator = self._validate
         self.params.on_change(self._apply)
         self.delay = float(values['delay'])
-        self.timeout = float(values['obstacle_timeout'])
         self.period = 1.0 / float(values['rate'])
-        # Carries the predicted obstacle from its stamp to this cycle's t + τ (a few ms):
-        # p + v h + a h²/2, so a constant-velocity prediction (a = 0) stays one.
-        self._carry = DelayPredictor(DelayPredictorConfig(
-            delay_s=0.0, use_acceleration=True, max_horizon_s=self.timeout), 1)
 
-        self.plan: tuple[float, np.ndarray, np.ndarray] | None = None
-        self.obstacles: ObstacleStates | None = None
-        self.nominal: tuple[float, np.ndarray] | None = None
-        self.started = False
-        self.last_command_stamp = -math.inf
         self.last_command: ArmCommand | None = None
-        self.last_fallback = ''
+        self.last_status = ''
         self.used_obstacles: np.ndarray = np.zeros((0, 3))
         self.used_velocities: np.ndarray = np.zeros((0, 3))
         self.cycles = 0
+        self.command_publishers = 1
         self._last_cycle: float | None = None
-        self._report = _Report()
+        self._report = DecisionSummary()
         self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
 
         self.command_pub = self.create_publisher(JointState, '/joint_command', STATE_QOS)
@@ -198,53 +165,84 @@ class SafetyFilterNode(CbfNode):
         self.obstacle_sample: TimeMsg | None = None  # stamp of the sample behind obstacles
         self.create_subscription(MultiDOFJointTrajectory, '/obstacle/state', self._on_estimate,
                                  STATE_QOS)
-        self.create_subscription(JointState, '/predicted/joint_states', self._on_joint_state,
+        self.create_subscription(JointState, '/predicted/joint_states', self._on_plan,
                                  STATE_QOS)
+        self.create_subscription(JointState, '/joint_states', self._on_measured, STATE_QOS)
         self.create_subscription(MultiDOFJointTrajectory, '/predicted/obstacle_state',
                                  self._on_obstacles, STATE_QOS)
         self.create_subscription(AccelStamped, '/nominal/accel', self._on_nominal, STATE_QOS)
         self.create_timer(self.period, self._cycle)
+        self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
         self.get_logger().info(
-            f'filtering at {1.0 / self.period:g} Hz, gamma {self.filter.config.gamma:g} 1/s, '
-            f'control points {", ".join(self.point_names)}')
+            f'filtering at {1.0 / self.period:g} Hz with {self.filter.qp.solver}, gamma '
+            f'{self.filter.config.gamma:g} 1/s, control points {", ".join(self.point_names)}')
+
+    def _write_journal(self, record: dict[str, Any]) -> None:
+        assert self._journal_file is not None
+        self._journal_file.write(json.dumps(record) + '\n')
+
+    def destroy_node(self) -> None:
+        """Close the input log (if any) with the node."""
+        if self._journal_file is not None:
+            self._journal_file.close()
+            self._journal_file = None
+        super().destroy_node()
 
     # -- parameters
 
+    def _beyond_urdf(self, values: dict[str, Any]) -> str | None:
+        """Why ``max_joint_velocity`` exceeds the URDF's joint velocity limits, or None."""
+        limit = self.robot.velocity_limit
+        asked = np.broadcast_to(np.asarray(values['max_joint_velocity'], dtype=float),
+                                limit.shape) if len(values['max_joint_velocity']) in (
+                                    1, limit.size) else None
+        if asked is None or not np.all(limit > 0.0):
+            return None  # a wrong length is the filter's to refuse; no URDF limits given
+        over = np.flatnonzero(asked > limit * (1 + 1e-9))
+        if over.size == 0:
+            return None
+        return ('max_joint_velocity exceeds the URDF velocity limit of '
+                + ', '.join(f'{self.joint_names[j]} ({asked[j]:g} > {limit[j]:g} rad/s)'
+                            for j in over))
+
     def _validate(self, values: dict[str, Any], _changed: set[str]) -> str | None:
         try:
-            filter_config(values, self.robot.n)
-        except ValueError as err:
+            self.filter.check(filter_config(values))
+            supervisor_config(values)
+        except (CbfSafetyError, ValueError) as err:
             return one_line(err)
-        return None
+        return self._beyond_urdf(values)
 
     def _apply(self, values: dict[str, Any], changed: set[str]) -> None:
-        self.filter.configure(filter_config(values, self.robot.n))
-        self.timeout = float(values['obstacle_timeout'])
-        self._carry = DelayPredictor(replace(self._carry.config,
-                                             max_horizon_s=self.timeout), 1)
+        self.filter.configure(filter_config(values))
+        self.supervisor.configure(supervisor_config(values))
         self.get_logger().info('set ' + ', '.join(f'{name} = {values[name]}'
                                                   for name in sorted(changed)))
 
     # -- inputs
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_plan(self, msg: JointState) -> None:
         joints = joint_arrays_or_warn(self, msg, self.joint_names, '/predicted/joint_states')
         if joints is None:
             return
-        q, v = joints
-        self.plan = (stamp_to_s(msg.header.stamp), q, v)
-        if not self.started:
-            self.filter.reset(q, v)
-            self.started = True
+        started = self.supervisor.started
+        self.supervisor.on_plan(stamp_to_s(msg.header.stamp), *joints)
+        if not started:
             self.get_logger().info('command chain started at the first predicted joint state')
+
+    def _on_measured(self, msg: JointState) -> None:
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_states')
+        if joints is not None:
+            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
 
     def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
         try:
-            self.obstacles = obstacle_states(msg)
+            states = obstacle_states(msg)
         except ValueError as err:
             self.get_logger().warn(f'/predicted/obstacle_state ignored: {err}',
                                    throttle_duration_sec=5.0)
             return
+        self.supervisor.on_obstacles(states)
         self._prediction_key = motion_key(msg)
         self.obstacle_sample = None
         self._find_sample()
@@ -271,65 +269,48 @@ class SafetyFilterNode(CbfNode):
         u = np.array([a.linear.x, a.linear.y, a.linear.z,
                       a.angular.x, a.angular.y, a.angular.z], dtype=float)
         if np.all(np.isfinite(u)):
-            self.nominal = (stamp_to_s(msg.header.stamp), u)
+            self.supervisor.on_nominal(stamp_to_s(msg.header.stamp), u)
+
+    def _count_publishers(self) -> None:
+        count = self.count_publishers('/joint_command')
+        if count != self.command_publishers:
+            if count > 1:
+                self.get_logger().error(f'{count} publishers on /joint_command: braking '
+                                        'until this node is the only one')
+            elif self.command_publishers > 1:
+                self.get_logger().info('this node is the only publisher on /joint_command '
+                                       'again')
+            self.command_publishers = count
+        self.supervisor.on_command_publishers(count)
 
     # -- the control cycle
 
-    def _stale(self, target: float) -> str | None:
-        """Why the inputs cannot be trusted at t + τ = ``target``, or None."""
-        assert self.plan is not None
-        if target - self.plan[0] > self.timeout:
-            return f'joint state {target - self.plan[0]:.3f} s old'
-        if self.nominal is None:
-            return 'no nominal acceleration yet'
-        if target - self.nominal[0] > self.timeout:
-            return f'nominal acceleration {target - self.nominal[0]:.3f} s old'
-        if self.obstacles is None:
-            return 'no obstacle estimate yet'
-        if not self.obstacles.names:
-            return 'no obstacle tracked'
-        if target - self.obstacles.stamp_s > self.timeout:
-            return f'obstacle estimate {target - self.obstacles.stamp_s:.3f} s old'
-        return None
-
     def _cycle(self) -> None:
         now = now_s(self)
+        decision = self.supervisor.cycle(now)
+        if decision is None:
+            return  # the clock has not advanced (sim time paused)
         if self._last_cycle is not None and now - self._last_cycle > 1.5 * self.period:
             self._report.late += 1
         self._last_cycle = now
         if self._report.started is None:
             self._report.started = now
-        if not self.started or self.plan is None:
-            self.cycles += 1
-            self._note('stale', 'waiting for /predicted/joint_states', None)
+        self.cycles += 1
+        self._report.add(decision)
+        command = decision.command
+        if command is None:
             self.get_logger().info('waiting for /predicted/joint_states',
                                    throttle_duration_sec=5.0)
             self._maybe_report(now)
             return
-        if now <= self.last_command_stamp:
-            return  # the clock has not advanced (sim time paused)
-        target = now + self.delay
-        reason = self._stale(target)
-        if reason is not None:
-            command = self.filter.brake()
-            fallback = 'stale'
-            self.used_obstacles = np.zeros((0, 3))
-            self.used_velocities = np.zeros((0, 3))
-        else:
-            assert self.nominal is not None
-            used = self._obstacles_at(target)
-            self.used_obstacles, self.used_velocities = used.positions, used.velocities
-            command = self.filter.step(self.plan[1], self.plan[2], used, self.nominal[1])
-            fallback = command.result.status.value
-            reason = command.result.reason or ''
-        self.last_command_stamp = now
+        used = decision.obstacles
+        self.used_obstacles, self.used_velocities = used.positions, used.velocities
         self.last_command = command
-        self.cycles += 1
         command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
         self.command_pub.publish(command_msg)
         timing = TimeReference()
         timing.header.stamp = command_msg.header.stamp
-        if fallback == 'stale':
+        if decision.status == 'stale':
             timing.source = 'none'
         elif self.obstacle_sample is None:
             timing.source = 'unknown'
@@ -342,57 +323,24 @@ class SafetyFilterNode(CbfNode):
                                                   stride=len(self.point_names))]
         barrier.data = [float(h) for h in command.barrier]
         self.barrier_pub.publish(barrier)
-        if fallback != 'optimal':
-            self.get_logger().warn(f'{fallback}: {reason}', throttle_duration_sec=1.0)
-        elif self.last_fallback not in ('', 'optimal'):
+        status = decision.status
+        if decision.reanchored:
+            self.get_logger().warn('command chain re-anchored to the measured robot state')
+        if status != 'optimal':
+            log = (self.get_logger().error if STATUS_LEVELS[status] == 2
+                   else self.get_logger().warn)
+            log(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+        elif self.last_status not in ('', 'optimal'):
             self.get_logger().info('back to optimal QP solutions', throttle_duration_sec=1.0)
-        self.last_fallback = fallback
-        self._note(fallback, reason, command)
+        self.last_status = status
         self._maybe_report(now)
 
-    def _obstacles_at(self, target: float) -> ObstacleSet:
-        """Return the obstacle points the QP keeps clear of at t + τ = ``target``.
-
-        A fresh prediction (at most ``CARRY_LIMIT_S`` old) is carried to ``target`` with
-        its velocity and acceleration. An older one (the mocap stream paused: occlusion, a
-        dead tracker) is not extrapolated along a guessed path until ``obstacle_timeout``
-        stops the robot: the acceleration of a person coming to a halt, carried for a
-        quarter of a second, would move the obstacle 5-10 cm back out of the robot's way.
-        The QP then keeps clear of two points per obstacle: held where it was last
-        predicted, at rest, and moved on from there at its last velocity, which covers the
-        obstacle that stopped and the one that kept going.
-        """
-        obstacles = self.obstacles
-        assert obstacles is not None
-        age = target - obstacles.stamp_s
-        if age <= CARRY_LIMIT_S:
-            return ObstacleSet(*self._carry.predict_obstacle(
-                obstacles.stamp_s, obstacles.positions, obstacles.velocities,
-                obstacles.accelerations, target))
-        held, velocity = obstacles.positions, obstacles.velocities
-        rest = np.zeros_like(held)
-        return ObstacleSet(np.vstack([held, held + velocity * age]),
-                           np.vstack([rest, velocity]), np.vstack([rest, rest]))
-
     # -- reporting
-
-    def _note(self, fallback: str, reason: str, command: ArmCommand | None) -> None:
-        report = self._report
-        report.cycles += 1
-        report.counts[fallback] = report.counts.get(fallback, 0) + 1
-        if FALLBACKS.index(fallback) >= FALLBACKS.index(report.worst):
-            report.worst, report.message = fallback, reason
-        if command is not None:
-            finite = command.barrier[np.isfinite(command.barrier)]
-            if finite.size:
-                report.min_h = min(report.min_h, float(finite.min()))
-            report.solve_us = max(report.solve_us, command.result.solve_time_s * 1e6)
-            report.step_us = max(report.step_us, command.step_time_s * 1e6)
 
     def _maybe_report(self, now: float) -> None:
         if self.cycles % self._report_every:
             return
-        report, self._report = self._report, _Report(started=now)
+        report, self._report = self._report, DecisionSummary(started=now)
         elapsed = now - (report.started if report.started is not None else now)
         command = self.last_command
         values: dict[str, Any] = {
@@ -406,22 +354,28 @@ class SafetyFilterNode(CbfNode):
             'rate_hz': report.cycles / elapsed if elapsed > 0 else 0.0,
             'late_cycles': report.late,
             'cycles': self.cycles,
+            'reanchored': report.reanchored,
+            'command_publishers': self.command_publishers,
+            'qp_solver': self.filter.qp.solver,
         }
-        for name in FALLBACKS:
+        for name in STATUSES:
             values[f'{name}_cycles'] = report.counts.get(name, 0)
         message = report.worst + (f': {report.message}' if report.message else '')
         array = DiagnosticArray()
         array.header.stamp = s_to_stamp(now)
-        array.status = [diagnostic_status(NODE, _LEVELS[report.worst], message, values)]
+        array.status = [diagnostic_status(NODE, _LEVELS[STATUS_LEVELS[report.worst]], message,
+                                          values)]
         self.diagnostics_pub.publish(array)
-        if command is not None and self.plan is not None:
+        plan = self.supervisor.plan
+        if command is not None and plan is not None:
             self.markers_pub.publish(self._markers(now, command))
 
     def _markers(self, now: float, command: ArmCommand) -> MarkerArray:
-        assert self.plan is not None
+        plan = self.supervisor.plan
+        assert plan is not None
         stamp = s_to_stamp(now)
         lifetime = Duration(seconds=3.0 / REPORT_RATE_HZ).to_msg()
-        snap = self.robot.snapshot(self.plan[1], self.plan[2])
+        snap = self.robot.snapshot(plan.q, plan.v)
         markers = MarkerArray()
 
         def sphere(ns: str, index: int, centre: np.ndarray, radius: float,

@@ -1,0 +1,423 @@
+"""One control cycle's decision: which inputs to trust, and what the robot is commanded.
+
+The ``safety_filter`` node and the offline closed loop (:func:`~cbf_safety.core.closed_loop.
+run_closed_loop`, behind ``replay``, ``sweep`` and the bench) both run this object, so the
+loop every γ sweep validates is the loop that is deployed. The runner hands it its inputs as
+they arrive (each with the stamp it refers to) and calls :meth:`CycleSupervisor.cycle` on the
+control grid; the decision says what to send and why.
+
+Per cycle at time t (all inputs refer to t + τ, the time a command sent now takes effect,
+Section VII-B), in this order:
+
+1. **No robot state yet**: no command (``waiting``). The command chain (the integrator of
+   eq. (18)'s accelerations) starts at the first predicted joint state.
+2. **Age of the inputs**, judged from their stamps against t + τ: a predicted joint state, a
+   nominal acceleration or an obstacle prediction older than ``obstacle_timeout_s`` (or
+   none yet, or no obstacle tracked) means no QP is trusted: brake (``stale``). A stamp in
+   the future (beyond ``max_future_s``) is not fresh data either.
+3. **Another publisher on the command topic** (the node counts them; offline there is
+   none): brake and report ``conflict``.
+4. **Obstacle points that are not confirmed estimates** (see :mod:`.obstacle_states`): a
+   second, inconsistent source (``#conflict``) brakes and reports ``conflict``; a plausible
+   position of unknown motion (``#unconfirmed``: an obstacle faster than the tracker's jump
+   test, one reappearing from an occlusion, a track restarted with too few samples) brakes
+   and reports ``uncertain``. A person whose velocity is unknown may be closing at any
+   speed, and eq. (17)'s h needs that velocity: braking for the few samples the tracker
+   needs to re-acquire (20-30 ms) costs little, an "optimal" command at task speed toward
+   a person the filter cannot see moving is the failure this rule exists for.
+5. **Re-anchoring** of the command chain to the robot: when the joint state was lost (stale)
+   and is back, or when the chain lies farther from the last *measured* position than the
+   velocity limit allows, ``|q_chain − q_meas| > q̇_max (t − t_meas + τ + Δt) + tolerance``
+   (a restarted or re-homed robot, a controller that refused commands), the chain restarts
+   at the predicted state, or at the measured one when the prediction itself is that far.
+   So no command ever lies farther from the last measured position than the velocity limit
+   allows over one period plus the delay (plus the measurement's age).
+6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`) on the obstacles at
+   t + τ: a fresh prediction (at most ``carry_limit_s`` old) carried with its velocity and
+   acceleration; an older one (the mocap stream paused) held where it was, at rest, and
+   moved on at its last velocity: both kept clear of, not extrapolated along a guessed path.
+
+The integration step Δt is the time since the previous command (its stamp), at most
+``max_step_periods`` periods, not the nominal period: a driver that interpolates between
+commands by their stamps then sees velocities within the limits even when a loaded machine
+makes the cycles jitter (a cycle 1 ms after a late one used to carry a full period's motion:
+2.43 rad/s measured against a 2 rad/s limit).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter, ObstacleSet
+from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.core.obstacle_states import CONFLICT, UNCONFIRMED, ObstacleStates
+from cbf_safety.core.validation import fields_nonnegative, fields_positive
+
+#: What a cycle decided, from best to worst (the order /diagnostics reports the worst in).
+STATUSES = ('optimal', 'relaxed', 'stale', 'uncertain', 'stop', 'conflict')
+#: Codes of the offline log (ClosedLoopLog.status) and the result bag's diagnostics.
+STATUS_CODES = {name: code for code, name in enumerate(
+    ('optimal', 'relaxed', 'stop', 'stale', 'uncertain', 'conflict'))}
+#: /diagnostics level of each status: 0 OK, 1 WARN, 2 ERROR.
+STATUS_LEVELS = {'optimal': 0, 'relaxed': 1, 'stale': 1, 'uncertain': 1, 'stop': 2,
+                 'conflict': 2, 'waiting': 1}
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """What the supervisor needs besides the filter's own parameters.
+
+    Attributes:
+        delay_s: command delay τ of the robot, s (inputs refer to t + τ).
+        obstacle_timeout_s: older inputs bring the robot to a stop, s.
+        carry_limit_s: an obstacle prediction up to this old is carried on with its
+            velocity and acceleration; older ones are held and moved on at constant
+            velocity, s (three 100 Hz mocap periods).
+        max_future_s: an input stamped later than t + τ by more than this is not fresh, s.
+        max_step_periods: longest integration step, in control periods.
+        reanchor_tolerance_rad: allowance beyond the velocity bound before the chain is
+            re-anchored to the measured robot, rad (tracking error of a real controller).
+    """
+
+    delay_s: float = 0.1
+    obstacle_timeout_s: float = 0.25
+    carry_limit_s: float = 0.03
+    max_future_s: float = 0.05
+    max_step_periods: float = 2.0
+    reanchor_tolerance_rad: float = 0.02
+
+    def __post_init__(self) -> None:
+        fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
+        fields_nonnegative(self, ('delay_s', 'carry_limit_s', 'max_future_s',
+                                  'reanchor_tolerance_rad'))
+
+
+@dataclass(slots=True)
+class Decision:
+    """What one cycle decided.
+
+    Attributes:
+        stamp_s: the cycle's time t (the command's stamp), s.
+        status: one of :data:`STATUSES`, or ``'waiting'`` (no command).
+        reason: why, when not optimal ('' otherwise).
+        command: the command to send; None while waiting.
+        obstacles: the obstacle points the cycle kept clear of (or that made it brake).
+        reanchored: the command chain was restarted at the robot's state this cycle.
+        step_s: the integration step Δt used, s.
+    """
+
+    stamp_s: float
+    status: str
+    reason: str
+    command: ArmCommand | None
+    obstacles: ObstacleSet
+    reanchored: bool = False
+    step_s: float = 0.0
+
+
+@dataclass
+class _Joint:
+    stamp_s: float
+    q: np.ndarray
+    v: np.ndarray
+
+
+class CycleSupervisor:
+    """The per-cycle decision of the module docstring around one :class:`ArmSafetyFilter`."""
+
+    def __init__(self, safety: ArmSafetyFilter, config: SupervisorConfig,
+                 journal: Callable[[dict[str, Any]], None] | None = None) -> None:
+        """Supervise ``safety``; ``journal`` (if given) receives every input and cycle call.
+
+        The journal's records (plain floats and lists, JSON-ready) fed back through
+        :func:`replay_journal` into a fresh supervisor reproduce its decisions exactly.
+        """
+        self.journal = journal
+        self.filter = safety
+        self.config = config
+        self.plan: _Joint | None = None
+        self.measured: _Joint | None = None
+        self.obstacles: ObstacleStates | None = None
+        self.nominal: tuple[float, np.ndarray] | None = None
+        self.command_publishers = 1
+        self.started = False
+        self.last_stamp = -math.inf
+        self._joint_lost = False
+        self._carry = self._carrier(config)
+
+    @staticmethod
+    def _carrier(config: SupervisorConfig) -> DelayPredictor:
+        # p + v h + a h²/2 from the prediction's stamp to this cycle's t + τ (a few ms).
+        return DelayPredictor(DelayPredictorConfig(
+            delay_s=0.0, use_acceleration=True,
+            max_horizon_s=max(config.obstacle_timeout_s, config.carry_limit_s)), 1)
+
+    def configure(self, config: SupervisorConfig) -> None:
+        """Apply new timeouts (the state is kept)."""
+        self.config = config
+        self._carry = self._carrier(config)
+
+    # -- inputs
+
+    def on_plan(self, stamp_s: float, q: ArrayLike, v: ArrayLike) -> None:
+        """Take the predicted joint state at ``stamp_s`` (= its measurement's stamp + τ)."""
+        if self.journal is not None:
+            self.journal({'kind': 'plan', 'stamp': float(stamp_s), 'q': _floats(q),
+                          'v': _floats(v)})
+        q = np.array(q, dtype=float)
+        v = np.array(v, dtype=float)
+        self.plan = _Joint(float(stamp_s), q, v)
+        if not self.started:
+            self.filter.reset(q, v)
+            self.started = True
+
+    def on_measured(self, stamp_s: float, q: ArrayLike) -> None:
+        """Take the robot's measured joint positions at ``stamp_s``."""
+        if self.journal is not None:
+            self.journal({'kind': 'measured', 'stamp': float(stamp_s), 'q': _floats(q)})
+        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float), np.zeros(0))
+
+    def on_obstacles(self, states: ObstacleStates) -> None:
+        """Take the obstacle points predicted to ``states.stamp_s``."""
+        if self.journal is not None:
+            self.journal({'kind': 'obstacles', 'stamp': float(states.stamp_s),
+                          'names': list(states.names),
+                          'p': np.asarray(states.positions, dtype=float).tolist(),
+                          'v': np.asarray(states.velocities, dtype=float).tolist(),
+                          'a': np.asarray(states.accelerations, dtype=float).tolist()})
+        self.obstacles = states
+
+    def on_nominal(self, stamp_s: float, u_des: ArrayLike) -> None:
+        """Take the nominal task's desired task-frame acceleration (6,)."""
+        if self.journal is not None:
+            self.journal({'kind': 'nominal', 'stamp': float(stamp_s), 'u': _floats(u_des)})
+        self.nominal = (float(stamp_s), np.array(u_des, dtype=float))
+
+    def on_command_publishers(self, count: int) -> None:
+        """Take how many publishers the command topic has (this runner's included)."""
+        if self.journal is not None:
+            self.journal({'kind': 'publishers', 'count': int(count)})
+        self.command_publishers = int(count)
+
+    # -- the cycle
+
+    def cycle(self, now_s: float) -> Decision | None:
+        """Decide cycle ``now_s``; None when the clock has not advanced (sim time paused)."""
+        if self.journal is not None:
+            self.journal({'kind': 'cycle', 'now': float(now_s)})
+        if not self.started or self.plan is None:
+            return Decision(now_s, 'waiting', 'waiting for the predicted joint state', None,
+                            ObstacleSet.empty())
+        if now_s <= self.last_stamp:
+            return None
+        cfg = self.config
+        period = self.filter.config.period_s
+        dt = period if not math.isfinite(self.last_stamp) else min(
+            now_s - self.last_stamp, cfg.max_step_periods * period)
+        self.last_stamp = now_s
+        target = now_s + cfg.delay_s
+
+        reason = self._stale(target)
+        if reason is not None:
+            if reason.startswith('joint state'):
+                self._joint_lost = True
+            return self._brake(now_s, dt, 'stale', reason, ObstacleSet.empty())
+        reanchored = self._reanchor(now_s)
+        obstacles = self.obstacles
+        assert obstacles is not None and self.nominal is not None
+        if self.command_publishers > 1:
+            return self._brake(now_s, dt, 'conflict',
+                               f'{self.command_publishers} publishers on the command topic',
+                               self._points(obstacles), reanchored)
+        statuses = obstacles.statuses()
+        for status, label in ((CONFLICT, 'conflict'), (UNCONFIRMED, 'uncertain')):
+            names = [n for n, s in zip(obstacles.names, statuses) if s == status]
+            if names:
+                why = ('conflicting sources' if status == CONFLICT
+                       else 'position known, motion not confirmed')
+                return self._brake(now_s, dt, label, f'{", ".join(names)}: {why}',
+                                   self._points(obstacles), reanchored)
+        used = self.obstacles_at(target)
+        assert self.plan is not None
+        command = self.filter.step(self.plan.q, self.plan.v, used, self.nominal[1], dt)
+        return Decision(now_s, command.result.status.value, command.result.reason or '',
+                        command, used, reanchored, dt)
+
+    def _brake(self, now_s: float, dt: float, status: str, reason: str,
+               obstacles: ObstacleSet, reanchored: bool = False) -> Decision:
+        command = self.filter.brake(dt, reason)
+        return Decision(now_s, status, reason, command, obstacles, reanchored, dt)
+
+    def _stale(self, target: float) -> str | None:
+        """Why the inputs cannot be trusted at t + τ = ``target``, or None."""
+        timeout, future = self.config.obstacle_timeout_s, self.config.max_future_s
+        assert self.plan is not None
+
+        def age(what: str, stamp: float) -> str | None:
+            if target - stamp > timeout:
+                return f'{what} {target - stamp:.3f} s old'
+            if stamp - target > future:
+                return f'{what} stamped {stamp - target:.3f} s in the future'
+            return None
+
+        problem = age('joint state', self.plan.stamp_s)
+        if problem:
+            return problem
+        if self.nominal is None:
+            return 'no nominal acceleration yet'
+        problem = age('nominal acceleration', self.nominal[0])
+        if problem:
+            return problem
+        if self.obstacles is None:
+            return 'no obstacle estimate yet'
+        if not self.obstacles.names:
+            return 'no obstacle tracked'
+        return age('obstacle estimate', self.obstacles.stamp_s)
+
+    def _reanchor(self, now_s: float) -> bool:
+        """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
+        plan, measured, safety = self.plan, self.measured, self.filter
+        assert plan is not None
+        reanchor = self._joint_lost
+        self._joint_lost = False
+        if measured is not None:
+            # The chain now, before this cycle's step of at most q̇_max Δt: the command
+            # then lies within the bound with Δt.
+            bound = self._bound(now_s, measured.stamp_s, 0.0)
+            reanchor = reanchor or bool(np.any(np.abs(safety.q - measured.q) > bound))
+        if not reanchor:
+            return False
+        if measured is not None and np.any(
+                np.abs(plan.q - measured.q) > self._bound(now_s, measured.stamp_s, 0.0)):
+            safety.reset(measured.q)  # the prediction is off as well: start at rest there
+        else:
+            safety.reset(plan.q, plan.v)
+        return True
+
+    def _bound(self, now_s: float, measured_s: float, dt: float) -> np.ndarray:
+        """Farthest a command may lie from the measured position, per joint, rad."""
+        horizon = max(now_s - measured_s, 0.0) + self.config.delay_s + dt
+        return self.filter.max_velocity * horizon + self.config.reanchor_tolerance_rad
+
+    def command_bound(self, now_s: float) -> np.ndarray | None:
+        """Return rule 5's bound for a command sent at ``now_s`` (None before a measurement)."""
+        if self.measured is None:
+            return None
+        return self._bound(now_s, self.measured.stamp_s, self.filter.config.period_s)
+
+    def obstacles_at(self, target: float) -> ObstacleSet:
+        """Return the obstacle points the QP keeps clear of at t + τ = ``target``.
+
+        A fresh prediction (at most ``carry_limit_s`` old) is carried to ``target`` with
+        its velocity and acceleration. An older one (the mocap stream paused: occlusion, a
+        dead tracker) is not extrapolated along a guessed path until ``obstacle_timeout``
+        stops the robot: the acceleration of a person coming to a halt, carried for a
+        quarter of a second, would move the obstacle 5-10 cm back out of the robot's way.
+        The QP then keeps clear of two points per obstacle: held where it was last
+        predicted, at rest, and moved on from there at its last velocity, which covers the
+        obstacle that stopped and the one that kept going.
+        """
+        obstacles = self.obstacles
+        assert obstacles is not None
+        age = target - obstacles.stamp_s
+        if age <= self.config.carry_limit_s:
+            return ObstacleSet(*self._carry.predict_obstacle(
+                obstacles.stamp_s, obstacles.positions, obstacles.velocities,
+                obstacles.accelerations, target))
+        held, velocity = obstacles.positions, obstacles.velocities
+        rest = np.zeros_like(held)
+        return ObstacleSet(np.vstack([held, held + velocity * age]),
+                           np.vstack([rest, velocity]), np.vstack([rest, rest]))
+
+    @staticmethod
+    def _points(obstacles: ObstacleStates) -> ObstacleSet:
+        return ObstacleSet(obstacles.positions, obstacles.velocities, obstacles.accelerations)
+
+
+@dataclass
+class DecisionSummary:
+    """What the cycles since the last report had (the ``safety_filter``'s /diagnostics).
+
+    Attributes:
+        cycles: cycles counted.
+        worst: the worst status (see :data:`STATUSES`; 'waiting' ranks with 'stale').
+        message: the reason of the worst one.
+        min_h: smallest finite barrier value h, m.
+        solve_us: largest QP solve time, µs.
+        step_us: largest whole filter step, µs.
+        late: cycles more than 1.5 periods after the previous one.
+        reanchored: re-anchorings of the command chain.
+        counts: cycles per status.
+        started: time of the first cycle, s.
+    """
+
+    cycles: int = 0
+    worst: str = 'optimal'
+    message: str = ''
+    min_h: float = math.inf
+    solve_us: float = 0.0
+    step_us: float = 0.0
+    late: int = 0
+    reanchored: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    started: float | None = None
+
+    def add(self, decision: Decision) -> None:
+        """Count one cycle's decision."""
+        self.cycles += 1
+        status = decision.status
+        self.counts[status] = self.counts.get(status, 0) + 1
+        rank = STATUSES.index('stale') if status == 'waiting' else STATUSES.index(status)
+        worst = STATUSES.index('stale') if self.worst == 'waiting' else STATUSES.index(
+            self.worst)
+        if rank >= worst:
+            self.worst, self.message = status, decision.reason
+        self.reanchored += decision.reanchored
+        command = decision.command
+        if command is not None:
+            finite = command.barrier[np.isfinite(command.barrier)]
+            if finite.size:
+                self.min_h = min(self.min_h, float(finite.min()))
+            self.solve_us = max(self.solve_us, command.result.solve_time_s * 1e6)
+            self.step_us = max(self.step_us, command.step_time_s * 1e6)
+
+
+def _floats(values: ArrayLike) -> list[float]:
+    return [float(x) for x in np.asarray(values, dtype=float).ravel()]
+
+
+def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSupervisor
+                   ) -> list[Decision]:
+    """Feed a journal's records to ``supervisor``; return the decisions that sent a command.
+
+    Records of the kinds a :class:`CycleSupervisor`'s journal writes ('plan', 'measured',
+    'obstacles', 'nominal', 'publishers', 'cycle'), in order. Unknown kinds raise ValueError.
+    """
+    decisions = []
+    for record in records:
+        kind = record.get('kind')
+        if kind == 'plan':
+            supervisor.on_plan(record['stamp'], record['q'], record['v'])
+        elif kind == 'measured':
+            supervisor.on_measured(record['stamp'], record['q'])
+        elif kind == 'obstacles':
+            k = len(record['names'])
+            supervisor.on_obstacles(ObstacleStates(
+                record['stamp'], list(record['names']),
+                *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva')))
+        elif kind == 'nominal':
+            supervisor.on_nominal(record['stamp'], record['u'])
+        elif kind == 'publishers':
+            supervisor.on_command_publishers(record['count'])
+        elif kind == 'cycle':
+            decision = supervisor.cycle(record['now'])
+            if decision is not None and decision.command is not None:
+                decisions.append(decision)
+        else:
+            raise ValueError(f'unknown journal record kind {kind!r}')
+    return decisions
