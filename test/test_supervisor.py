@@ -105,22 +105,41 @@ def test_an_old_or_future_input_brakes_and_says_which(robot, q0, stale_input):
                   + 1e-12)
 
 
-@pytest.mark.parametrize('status, expected', [(UNCONFIRMED, 'uncertain'),
-                                              (CONFLICT, 'conflict')])
-def test_an_unconfirmed_or_conflicting_point_brakes_even_far_away(robot, q0, status, expected):
-    """A point nobody vouches for is never 'optimal at task speed': brake, name it."""
+def test_an_unconfirmed_point_brakes_even_far_away(robot, q0):
+    """A point whose motion nobody knows is never 'optimal at task speed': brake, name it."""
     sup = _supervisor(robot, q0)
     _run(sup, PERIOD * np.arange(1, 40))
     speed = np.abs(sup.filter.v).max()
-    names = ('box', point_name('box', status))
+    names = ('box', point_name('box', UNCONFIRMED))
     decisions = _run(sup, PERIOD * np.arange(40, 80), lambda t: _obstacles(
         t + DELAY, names, np.vstack([FAR, FAR + 0.5])))
-    assert all(d.status == expected for d in decisions)
-    assert decisions[0].reason == f'box#{status}: ' + (
-        'conflicting sources' if status == CONFLICT else 'position known, motion not confirmed')
+    assert all(d.status == 'uncertain' for d in decisions)
+    assert decisions[0].reason == 'box#unconfirmed: position known, motion not confirmed'
     assert np.abs(decisions[0].command.v).max() < speed  # braking from the first cycle
     assert np.all(decisions[-1].command.v == 0.0)  # at rest after 0.32 s (0.25 s needed)
     assert decisions[0].obstacles.count == 2  # both points reported (markers)
+
+
+def test_a_conflicting_source_is_an_error_and_every_plausible_position_is_kept_clear(
+        robot, q0):
+    """Two streams: 'conflict' (ERROR) every cycle, and the QP keeps clear of both points:
+    the one on the flange's way holds the flange back, whichever stream is the true one."""
+    flange = robot.snapshot(q0, np.zeros(robot.n)).task_position
+    ahead = flange + np.array([0.0, 0.25, 0.0])  # on the line, in the flange's way
+    names = ('box', point_name('box', CONFLICT))
+    sup = _supervisor(robot, q0)
+    decisions = _run(sup, PERIOD * np.arange(1, 250), lambda t: _obstacles(
+        t + DELAY, names, np.vstack([FAR, ahead])))
+    assert {d.status for d in decisions} == {'conflict'}
+    assert decisions[0].reason.startswith('box#conflict: conflicting sources, kept clear of '
+                                          'all 2 points (optimal')
+    final = robot.snapshot(sup.filter.q, np.zeros(robot.n))
+    radii = (np.array([p.radius for p in robot.control_points])
+             + EXPERIMENT.filter.obstacle_radius)
+    assert np.min(np.linalg.norm(final.positions - ahead, axis=1) - radii) > 0.0
+    summary = DecisionSummary()
+    summary.add(decisions[-1])
+    assert summary.worst == 'conflict'
 
 
 def test_a_second_command_publisher_brakes_and_is_an_error(robot, q0):

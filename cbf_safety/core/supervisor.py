@@ -18,13 +18,17 @@ Section VII-B), in this order:
 3. **Another publisher on the command topic** (the node counts them; offline there is
    none): brake and report ``conflict``.
 4. **Obstacle points that are not confirmed estimates** (see :mod:`.obstacle_states`): a
-   second, inconsistent source (``#conflict``) brakes and reports ``conflict``; a plausible
-   position of unknown motion (``#unconfirmed``: an obstacle faster than the tracker's jump
-   test, one reappearing from an occlusion, a track restarted with too few samples) brakes
-   and reports ``uncertain``. A person whose velocity is unknown may be closing at any
-   speed, and eq. (17)'s h needs that velocity: braking for the few samples the tracker
-   needs to re-acquire (20-30 ms) costs little, an "optimal" command at task speed toward
-   a person the filter cannot see moving is the failure this rule exists for.
+   plausible position of unknown motion (``#unconfirmed``: an obstacle faster than the
+   tracker's jump test, one reappearing from an occlusion, a track restarted with too few
+   samples) brakes and reports ``uncertain``. A person whose velocity is unknown may be
+   closing at any speed, and eq. (17)'s h needs that velocity: braking for the few samples
+   the tracker needs to re-acquire (20-30 ms) costs little, an "optimal" command at task
+   speed toward a person the filter cannot see moving is the failure this rule exists
+   for. A second, inconsistent source (``#conflict``: two streams on one input, or an
+   input with several publishers) reports ``conflict`` (ERROR) for as long as it lasts,
+   and the QP keeps clear of every plausible position (all points, each with its own
+   motion) instead of choosing one: braking alone would leave the arm standing in the way
+   of a person the wrong stream hides.
 5. **Re-anchoring** of the command chain to the robot: when the joint state was lost (stale)
    and is back, or when the chain lies farther from the last *measured* position than the
    velocity limit allows, ``|q_chain − q_meas| > q̇_max (t − t_meas + τ + Δt) + tolerance``
@@ -235,18 +239,22 @@ class CycleSupervisor:
                                f'{self.command_publishers} publishers on the command topic',
                                self._points(obstacles), reanchored)
         statuses = obstacles.statuses()
-        for status, label in ((CONFLICT, 'conflict'), (UNCONFIRMED, 'uncertain')):
-            names = [n for n, s in zip(obstacles.names, statuses) if s == status]
-            if names:
-                why = ('conflicting sources' if status == CONFLICT
-                       else 'position known, motion not confirmed')
-                return self._brake(now_s, dt, label, f'{", ".join(names)}: {why}',
-                                   self._points(obstacles), reanchored)
+        unconfirmed = [n for n, s in zip(obstacles.names, statuses) if s == UNCONFIRMED]
+        if unconfirmed:
+            return self._brake(now_s, dt, 'uncertain', f'{", ".join(unconfirmed)}: position '
+                               'known, motion not confirmed', self._points(obstacles),
+                               reanchored)
         used = self.obstacles_at(target)
         assert self.plan is not None
         command = self.filter.step(self.plan.q, self.plan.v, used, self.nominal[1], dt)
-        return Decision(now_s, command.result.status.value, command.result.reason or '',
-                        command, used, reanchored, dt)
+        status, reason = command.result.status.value, command.result.reason or ''
+        conflicting = [n for n, s in zip(obstacles.names, statuses) if s == CONFLICT]
+        if conflicting:
+            detail = f'{status}: {reason}' if reason else status
+            reason = (f'{", ".join(conflicting)}: conflicting sources, kept clear of all '
+                      f'{len(obstacles.names)} points ({detail})')
+            status = 'conflict'
+        return Decision(now_s, status, reason, command, used, reanchored, dt)
 
     def _brake(self, now_s: float, dt: float, status: str, reason: str,
                obstacles: ObstacleSet, reanchored: bool = False) -> Decision:
