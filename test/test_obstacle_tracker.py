@@ -416,9 +416,16 @@ def test_several_publishers_make_every_point_of_the_input_a_conflict() -> None:
     assert tracker.add_sample('box', t + PERIOD, _position(t) + [0.3, 0, 0], t + PERIOD) \
         == 'jump'
     assert tracker.report(t + PERIOD).names == ['box#conflict', 'box#conflict']
+    rng = np.random.default_rng(14)
+    for now in _two_sources(tracker, t + 2 * PERIOD, 5, lambda s: _position(t) + [0.3, 0, 0],
+                            rng):
+        pass
+    assert tracker.conflict_reasons('box', now) == ['2 publishers', 'two inconsistent streams']
+    assert tracker.conflict('box', now) == '2 publishers; two inconsistent streams'
     tracker.set_publishers('box', 1)
-    assert tracker.report(t + PERIOD).names == ['box', 'box#unconfirmed']
-    assert tracker.conflict('box', t + PERIOD) is None and tracker.publisher_conflicts == 1
+    assert tracker.report(now).names == ['box', 'box#conflict']
+    assert tracker.conflict('box', now + CONFIG.stale_timeout_s + 0.001) is None
+    assert tracker.publisher_conflicts == 1
 
 
 @pytest.mark.parametrize('gap', [0.0, 0.5])

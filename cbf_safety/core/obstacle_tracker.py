@@ -403,18 +403,25 @@ class ObstacleTracker:
         return self.estimate(name, now_s) is not None and \
             obstacle.track_samples >= self.config.confirm_samples
 
-    def conflict(self, name: str, now_s: float) -> str | None:
-        """Why the obstacle's input is in conflict now (None when it is not).
+    def conflict_reasons(self, name: str, now_s: float) -> list[str]:
+        """Return why the obstacle's input is in conflict now (empty when it is not).
 
-        ``'N publishers'`` when the caller said so, ``'two inconsistent streams'`` while a
-        second stream is fresh.
+        ``'N publishers'`` while the caller says so, ``'two inconsistent streams'`` while a
+        second stream is fresh (its newest sample at most ``stale_timeout_s`` before
+        ``now_s``); both when both hold.
         """
         obstacle = self._obstacles[name]
+        reasons = []
         if obstacle.publishers > 1:
-            return f'{obstacle.publishers} publishers'
-        if obstacle.stream and now_s - obstacle.stream[-1].stamp_s <= self.config.stale_timeout_s:
-            return STREAM_CONFLICT
-        return None
+            reasons.append(f'{obstacle.publishers} publishers')
+        if obstacle.stream and not now_s - obstacle.stream[-1].stamp_s > \
+                self.config.stale_timeout_s:
+            reasons.append(STREAM_CONFLICT)
+        return reasons
+
+    def conflict(self, name: str, now_s: float) -> str | None:
+        """Return the :meth:`conflict_reasons` joined by ``'; '``, or None when there are none."""
+        return '; '.join(self.conflict_reasons(name, now_s)) or None
 
     def report(self, now_s: float) -> ObstacleStates:
         """Every point the filter must keep clear of, at the newest sample's stamp.
