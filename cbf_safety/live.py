@@ -33,6 +33,7 @@ from cbf_safety.bag_io import read_obstacle_recording
 from cbf_safety.core.closed_loop import FLANGE_DOWN, ExperimentConfig
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.core.nominal_task import LineTask
+from cbf_safety.core.supervisor import STATUSES
 from cbf_safety.launcher import NodeProcesses
 from cbf_safety.parameters import (NODES, default_parameters, experiment_config,
                                    load_parameter_file)
@@ -42,7 +43,6 @@ PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_
 RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/joint_states',
             '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
             '/safety_filter/markers', '/diagnostics', '/robot_description')
-FALLBACKS = ('optimal', 'relaxed', 'stale', 'stop')
 START_TIMEOUT_S = 60.0
 """Longest wait for the nodes' start lines, s."""
 
@@ -276,7 +276,7 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
     start, end = estimates[0], float(obstacle[-1][0])
     in_run = [kv for t, kv in diagnostics if start < t <= end + 0.1]
     counts = {name: sum(int(kv.get(f'{name}_cycles', 0)) for kv in in_run)
-              for name in FALLBACKS}
+              for name in STATUSES}
     solve = [float(kv.get('solve_time_us', 'nan')) for kv in in_run]
     step = [float(kv.get('step_time_us', 'nan')) for kv in in_run]
     finite = [h[np.isfinite(h)] for t, h in barriers if start <= t <= end]
@@ -311,7 +311,7 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
         'min_barrier': float(barrier_min) if np.isfinite(barrier_min) else None,
         'collision_samples': int(np.count_nonzero(distances_a < 0.0)),
         'infeasible_cycles': counts['relaxed'] + counts['stop'],
-        'fallback_cycles': counts['relaxed'] + counts['stop'] + counts['stale'],
+        'fallback_cycles': sum(n for name, n in counts.items() if name != 'optimal'),
         'path_progress': float(min(1.0, task.progress_m / (config.task.speed * duration)))
         if duration > 0 else 0.0,
         'tracking_rmse_m': float(np.sqrt(np.mean(np.square(deviation)))) if deviation else 0.0,

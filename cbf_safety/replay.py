@@ -15,11 +15,16 @@ from typing import Any, Callable
 import numpy as np
 
 from cbf_safety.bag_io import ObstacleRecording, ResultBagWriter, read_obstacle_recording
-from cbf_safety.core.closed_loop import (STALE_CODE, ClosedLoopLog, ExperimentConfig,
-                                         run_closed_loop, summarize)
+from cbf_safety.core.closed_loop import ClosedLoopLog, ExperimentConfig, run_closed_loop, summarize
+from cbf_safety.core.supervisor import STATUS_CODES, STATUS_LEVELS
 from cbf_safety.parameters import default_parameters, experiment_config, load_parameter_file
 
-STATUS_NAMES = {0: 'optimal', 1: 'relaxed', 2: 'stop', STALE_CODE: 'stale'}
+STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
+#: The /diagnostics message of each status in the result bag.
+STATUS_MESSAGES = {'optimal': 'ok', 'relaxed': 'QP infeasible: relaxed QP moves away',
+                   'stop': 'strongest stop', 'stale': 'input data stale: stopping',
+                   'uncertain': 'obstacle not confirmed: stopping',
+                   'conflict': 'conflicting sources: stopping'}
 #: Markers are written at every MARKER_EVERY-th cycle (25 Hz at 125 Hz): enough to watch.
 MARKER_EVERY = 5
 
@@ -140,8 +145,7 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
                 layout={'dim': [{'label': names, 'size': len(log.control_point_names),
                                  'stride': len(log.control_point_names)}]},
                 data=log.barrier[i]))
-            stale = log.status[i] == STALE_CODE
-            if not stale:
+            if np.all(np.isfinite(log.obstacle_estimate[i])):
                 writer.write('/obstacle/state', ns, _obstacle_state(
                     writer, float(log.estimate_stamp[i]), obstacle_name,
                     log.obstacle_estimate[i], log.obstacle_velocity[i],
@@ -157,14 +161,13 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
 
 def _diagnostics(writer: ResultBagWriter, t: float, log: ClosedLoopLog, i: int,
                  config: ExperimentConfig) -> Any:
-    status = int(log.status[i])
-    level = {0: 0, 1: 1, 2: 2, STALE_CODE: 1}[status]
+    status = STATUS_NAMES[int(log.status[i])]
+    level = STATUS_LEVELS[status]
     finite = log.barrier[i][np.isfinite(log.barrier[i])]
-    values = {'gamma': config.filter.gamma, 'fallback': STATUS_NAMES[status],
+    values = {'gamma': config.filter.gamma, 'fallback': status,
               'min_h': float(finite.min()) if finite.size else float('nan'),
               'solve_time_us': float(log.solve_us[i]), 'filter_step_us': float(log.step_us[i])}
-    message = {0: 'ok', 1: 'QP infeasible: relaxed QP moves away', 2: 'strongest stop',
-               STALE_CODE: 'obstacle data stale: stopping'}[status]
+    message = STATUS_MESSAGES[status]
     return writer.message(
         'diagnostic_msgs/msg/DiagnosticArray', header=_header(writer, t, ''),
         status=[{'level': level, 'name': 'safety_filter', 'message': message,

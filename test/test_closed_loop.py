@@ -12,7 +12,6 @@ from cbf_safety.bag_io import read_obstacle_recording
 from cbf_safety.core.closed_loop import (STALE_CODE, STATUS_CODES, ClosedLoopLog,
                                          ExperimentConfig, run_closed_loop, summarize)
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.safety_filter import FilterStatus
 
 BAGS = Path(__file__).resolve().parents[1] / 'bags'
 CONFIG = ExperimentConfig()
@@ -26,7 +25,7 @@ SUMMARY_KEYS = {'gamma', 'duration_s', 'cycles', 'min_distance_m', 'min_barrier'
                 'collision_samples', 'infeasible_cycles', 'fallback_cycles', 'path_progress',
                 'tracking_rmse_m', 'qp_solve_us', 'filter_step_us'}
 TIMING_FIELDS = {'solve_us', 'step_us'}
-OPTIMAL = STATUS_CODES[FilterStatus.OPTIMAL]
+OPTIMAL = STATUS_CODES['optimal']
 
 #: Slices of the bundled bags where the box comes to the line: (bag, start s, end s).
 SLICES = {'approach_retreat': (0.0, 7.0), 'static_block': (3.0, 9.0)}
@@ -100,8 +99,12 @@ def test_far_obstacle_the_robot_tracks_the_line(far_log) -> None:
     assert summary['path_progress'] > 0.9
     assert summary['tracking_rmse_m'] < 0.01
     assert summary['collision_samples'] == 0 and summary['infeasible_cycles'] == 0
-    # Only the very first cycle, before the first sample has arrived, is a stale-data stop.
-    assert np.all(far_log.status[1:] == OPTIMAL)
+    # Only the first cycles are stops: before the first sample has arrived (stale), then
+    # while the new track has too few samples for a velocity (uncertain, 0.1 s at most).
+    start = far_log.t - far_log.t[0] < 0.1
+    assert np.all(np.isin(far_log.status[start], (STALE_CODE, STATUS_CODES['uncertain'],
+                                                  OPTIMAL)))
+    assert np.all(far_log.status[~start] == OPTIMAL)
     # The flange went to line_end and turned back.
     y = far_log.flange_actual[:, 1]
     assert y.max() > CONFIG.task.line_end[1] - 0.02
@@ -154,8 +157,10 @@ def test_stale_obstacle_stops_the_robot_and_recovers() -> None:
     log = run_closed_loop(CONFIG, *_synthetic(FAR, 4.0, gap=(1.0, 2.0)))
     seconds = log.t - log.t[0]
     stale = log.status == STALE_CODE
-    # Stale from stale_timeout after the last sample before the gap until the first after it.
-    assert np.all(stale[(seconds > 1.0 + CONFIG.tracker.stale_timeout_s + 0.01)
+    # Stale from obstacle_timeout after the last prediction before the gap (as the node
+    # judges it: the age of the prediction at t + τ) until the first sample after it.
+    assert not np.any(stale[(seconds > 0.1) & (seconds < 1.0 + CONFIG.obstacle_timeout_s - 0.01)])
+    assert np.all(stale[(seconds > 1.0 + CONFIG.obstacle_timeout_s + 0.01)
                         & (seconds < 2.0)])
     assert not np.any(stale[(seconds > 2.05)])
     stopped = (seconds > 1.6) & (seconds < 2.0)

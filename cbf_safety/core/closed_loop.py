@@ -22,15 +22,16 @@ from typing import Callable
 
 import numpy as np
 
-from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig, ObstacleSet
+from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_nonnegative
 from cbf_safety.core.inverse_kinematics import solve_pose
 from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
+from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
-from cbf_safety.core.safety_filter import FilterStatus
+from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.simulated_robot import DelayLineRobot
 
 #: Flange pointing down (tool z along −z of the world), tool x along +x of the world.
@@ -40,8 +41,7 @@ FLANGE_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10),
                           ('wrist', 0.10), ('flange', 0.08))
 
-STATUS_CODES = {FilterStatus.OPTIMAL: 0, FilterStatus.RELAXED: 1, FilterStatus.STOP: 2}
-STALE_CODE = 3
+STALE_CODE = STATUS_CODES['stale']
 
 
 @dataclass(frozen=True)
@@ -78,10 +78,43 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
 
+    def supervisor(self, delay_s: float | None = None) -> SupervisorConfig:
+        """Return the per-cycle supervisor's configuration (``delay_s`` overrides τ)."""
+        return SupervisorConfig(delay_s=self.delay_s if delay_s is None else delay_s,
+                                obstacle_timeout_s=self.obstacle_timeout_s)
+
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""
         path = self.robot_description or bundled_urdf_path('fanuc_cr15ia_like')
         return RobotModel(path, self.control_points, self.task_frame)
+
+
+@dataclass(frozen=True)
+class LoopFaults:
+    """Faults injected into the offline loop's input timeline (deterministic fault tests).
+
+    Times are seconds from the recording's first sample.
+
+    Attributes:
+        joint_state_gaps: (start, end) windows without a robot state: no measured or
+            predicted joint state and so no nominal acceleration reaches the supervisor
+            (a dead driver, a cut cable).
+        robot_restarts: (time, offset) pairs: at that time the robot stands ``offset`` (n,)
+            rad from where it was, at rest, and follows new commands from there (a
+            restarted, re-homed controller).
+        command_publishers: (start, end, count): another node publishes on the command
+            topic; the supervisor is told ``count`` publishers in that window.
+        cycle_times_s: the control cycles' times, instead of the nominal grid (jitter).
+    """
+
+    joint_state_gaps: tuple[tuple[float, float], ...] = ()
+    robot_restarts: tuple[tuple[float, tuple[float, ...]], ...] = ()
+    command_publishers: tuple[tuple[float, float, int], ...] = ()
+    cycle_times_s: tuple[float, ...] | None = None
+
+
+def _inside(windows: tuple[tuple[float, float], ...], t: float) -> bool:
+    return any(start <= t < end for start, end in windows)
 
 
 @dataclass
@@ -95,7 +128,7 @@ class ClosedLoopLog:
     v_actual: np.ndarray          # (c, n) robot velocity at t
     barrier: np.ndarray           # (c, k) h per control point (filter's view, margin included)
     distance_actual: np.ndarray   # (c, k) surface distance, actual robot vs recorded obstacle
-    status: np.ndarray            # (c,) STATUS_CODES, STALE_CODE for the stale-data stop
+    status: np.ndarray            # (c,) supervisor.STATUS_CODES of each cycle's decision
     solve_us: np.ndarray          # (c,) QP solve time, µs (NaN when no QP ran)
     step_us: np.ndarray           # (c,) whole filter step, µs
     flange_cmd: np.ndarray        # (c, 3) task-frame position of the command, m
@@ -114,6 +147,7 @@ class ClosedLoopLog:
     joint_names: list[str] = field(default_factory=list)
     control_point_names: list[str] = field(default_factory=list)
     rejected_samples: dict[str, int] = field(default_factory=dict)
+    reanchored: int = 0           # re-anchorings of the command chain to the robot
 
     @property
     def cycles(self) -> int:
@@ -127,7 +161,8 @@ def _interpolate(stamps: np.ndarray, positions: np.ndarray, t: np.ndarray) -> np
 
 def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s: np.ndarray,
                     positions: np.ndarray, obstacle_name: str = 'obstacle',
-                    progress: Callable[[int, int], None] | None = None) -> ClosedLoopLog:
+                    progress: Callable[[int, int], None] | None = None,
+                    faults: LoopFaults | None = None) -> ClosedLoopLog:
     """Run the experiment over one recorded obstacle.
 
     Args:
@@ -137,6 +172,7 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         positions: (N, 3) recorded obstacle positions, m.
         obstacle_name: name of the obstacle (for the tracker).
         progress: called as progress(cycle, cycles) every 250 cycles.
+        faults: faults to inject (see :class:`LoopFaults`); none by default.
     """
     stamps_s = np.asarray(stamps_s, dtype=float)
     log_stamps_s = np.asarray(log_stamps_s, dtype=float)
@@ -148,18 +184,32 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     robot = config.robot()
     q0 = solve_pose(robot, config.task.line_start, FLANGE_DOWN, np.array(config.start_guess))
     safety = ArmSafetyFilter(robot, fcfg, q0)
+    # Without the predictor the filter does not know of the delay: its inputs refer to now.
+    lookahead = delay_s = float(config.delay_s) if config.use_predictor else 0.0
+    supervisor = CycleSupervisor(safety, config.supervisor(delay_s))
+    estimate = None
+    u_des = np.zeros(6)
     task = LineTask(config.task, FLANGE_DOWN)
     tracker = ObstacleTracker(config.tracker, [obstacle_name])
     delay = float(config.delay_s)
+    t0, t_end = float(stamps_s[0]), float(stamps_s[-1])
+    faults = faults or LoopFaults()
+    if faults.cycle_times_s is not None:
+        times = t0 + np.asarray(faults.cycle_times_s, dtype=float)
+        if times.ndim != 1 or times.size < 1 or np.any(np.diff(times) <= 0.0):
+            raise ConfigError('cycle_times_s must be increasing')
+    else:
+        times = t0 + period * np.arange(int(np.floor((t_end - t0) / period)) + 1)
+    restarts = sorted(faults.robot_restarts)
+    # The command histories must hold every command of the delay: the shortest cycle counts.
+    max_rate_hz = 1.0 / min(period, float(np.min(np.diff(times), initial=period)))
     predictor = DelayPredictor(DelayPredictorConfig(
         delay_s=delay, use_acceleration=config.predict_acceleration,
         max_horizon_s=max(0.5, delay + config.obstacle_timeout_s)), robot.n,
-        max_rate_hz=1.0 / period)
-    plant = DelayLineRobot(delay, q0, max_rate_hz=1.0 / period)
+        max_rate_hz=max_rate_hz)
+    plant = DelayLineRobot(delay, q0, max_rate_hz=max_rate_hz)
 
     order = np.argsort(log_stamps_s, kind='stable')
-    t0, t_end = float(stamps_s[0]), float(stamps_s[-1])
-    times = t0 + period * np.arange(int(np.floor((t_end - t0) / period)) + 1)
     c, n, k = times.shape[0], robot.n, len(robot.control_points)
     nan3 = np.full((c, 3), np.nan)
     log = ClosedLoopLog(
@@ -178,43 +228,70 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     radii = np.array([p.radius for p in robot.control_points]) + fcfg.obstacle_radius
 
     next_sample = 0
+    published = -np.inf  # newest sample stamp the tracker has reported
     for i, t in enumerate(times):
         while next_sample < order.shape[0] and log_stamps_s[order[next_sample]] <= t + 1e-9:
             j = order[next_sample]
             tracker.add_sample(obstacle_name, float(stamps_s[j]), positions[j], now_s=t)
             next_sample += 1
+        # The tracker node publishes after each sample it takes in (accepted or a candidate),
+        # the predictor node predicts it to now + τ: here both at the cycle's t.
+        report = tracker.report(t)
+        if report.names and report.stamp_s > published:
+            published = report.stamp_s
+            if config.use_predictor:
+                p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
+                                                     report.velocities, report.accelerations,
+                                                     t + delay)
+                supervisor.on_obstacles(ObstacleStates(t + delay, report.names, p, v, a))
+            else:
+                supervisor.on_obstacles(report)
+            estimate = tracker.estimate(obstacle_name, t)
+
+        while restarts and restarts[0][0] <= t - t0:
+            _, offset = restarts.pop(0)
+            q_now = plant.state(t)[0]
+            plant = DelayLineRobot(delay, q_now + np.asarray(offset, dtype=float),
+                                   max_rate_hz=max_rate_hz)
+        for start, end, count in faults.command_publishers:
+            if start <= t - t0 < end:
+                supervisor.on_command_publishers(count)
+                break
+        else:
+            supervisor.on_command_publishers(1)
 
         q_meas, v_meas = plant.state(t)
-        if config.use_predictor:
-            q_plan, v_plan = predictor.predict_robot(t, q_meas, v_meas)
-        else:
-            q_plan, v_plan = q_meas, v_meas
-
-        snap = robot.snapshot(q_plan, v_plan)
-        twist = snap.task_jacobian @ v_plan
-        u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3], twist[3:])
+        if not _inside(faults.joint_state_gaps, t - t0):
+            supervisor.on_measured(t, q_meas)
+            if config.use_predictor:
+                q_plan, v_plan = predictor.predict_robot(t, q_meas, v_meas)
+            else:
+                q_plan, v_plan = q_meas, v_meas
+            plan_stamp = t + lookahead
+            supervisor.on_plan(plan_stamp, q_plan, v_plan)
+            snap = robot.snapshot(q_plan, v_plan)
+            twist = snap.task_jacobian @ v_plan
+            u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],
+                                twist[3:])
+            supervisor.on_nominal(plan_stamp, u_des)
         log.reference[i] = task.reference()[0]
         log.u_des[i] = u_des
 
-        estimate = tracker.estimate(obstacle_name, t)
-        if estimate is not None and t - estimate.stamp_s <= config.obstacle_timeout_s:
-            if config.use_predictor:
-                p, v, a = predictor.predict_obstacle(t, estimate.position, estimate.velocity,
-                                                     estimate.acceleration, t + delay)
-            else:
-                p, v, a = estimate.position, estimate.velocity, estimate.acceleration
-            command = safety.step(q_plan, v_plan, ObstacleSet(p[None], v[None], a[None]), u_des)
-            log.status[i] = STATUS_CODES[command.result.status]
+        decision = supervisor.cycle(t)
+        assert decision is not None and decision.command is not None
+        command = decision.command
+        log.status[i] = STATUS_CODES[decision.status]
+        log.reanchored += decision.reanchored
+        if decision.status in ('optimal', 'relaxed', 'stop'):
             log.solve_us[i] = command.result.solve_time_s * 1e6
             log.barrier[i] = command.barrier
-            log.obstacle_estimate[i] = estimate.position
-            log.obstacle_velocity[i] = estimate.velocity
-            log.obstacle_acceleration[i] = estimate.acceleration
-            log.obstacle_predicted[i] = p
-            log.estimate_stamp[i] = estimate.stamp_s
-        else:
-            command = safety.brake()
-            log.status[i] = STALE_CODE
+            if estimate is not None:
+                log.obstacle_estimate[i] = estimate.position
+                log.obstacle_velocity[i] = estimate.velocity
+                log.obstacle_acceleration[i] = estimate.acceleration
+                log.estimate_stamp[i] = estimate.stamp_s
+            if decision.obstacles.count:
+                log.obstacle_predicted[i] = decision.obstacles.positions[0]
         log.step_us[i] = command.step_time_s * 1e6
         predictor.record_command(t, command.q, command.v)
         plant.command(t, command.q, command.v)
@@ -248,7 +325,7 @@ def summarize(log: ClosedLoopLog, gamma: float) -> dict:
 
     min_distance = log.distance_actual.min(axis=1)
     finite_barrier = log.barrier[np.isfinite(log.barrier)]
-    qp_cycles = log.status != STALE_CODE
+    infeasible = np.isin(log.status, (STATUS_CODES['relaxed'], STATUS_CODES['stop']))
     return {
         'gamma': float(gamma),
         'duration_s': float(log.t[-1] - log.t[0]) if log.cycles else 0.0,
@@ -256,7 +333,7 @@ def summarize(log: ClosedLoopLog, gamma: float) -> dict:
         'min_distance_m': float(min_distance.min()),
         'min_barrier': float(finite_barrier.min()) if finite_barrier.size else None,
         'collision_samples': int(np.count_nonzero(min_distance < 0.0)),
-        'infeasible_cycles': int(np.count_nonzero(qp_cycles & (log.status != 0))),
+        'infeasible_cycles': int(np.count_nonzero(infeasible)),
         'fallback_cycles': int(np.count_nonzero(log.status != 0)),
         'path_progress': float(min(1.0, log.progress_m / log.nominal_path_m))
         if log.nominal_path_m > 0 else 0.0,
