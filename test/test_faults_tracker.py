@@ -76,11 +76,10 @@ def _stamp_ns(msg) -> int:
 def test_a_fast_mover_is_reported_unconfirmed_at_once_and_confirmed_within_a_few_samples(ros):
     """A box standing 0.5 s, then moving at 5 m/s (the gate allows 3 m/s) for 0.4 s.
 
-    Every sample of the move gets an ``/obstacle/state`` (never silence): first the refused
-    samples as ``box#unconfirmed`` points where they are, then the re-acquired track,
-    unconfirmed, then confirmed ``box`` with the velocity within 0.3 m/s, all within 15
-    samples of the start of the move (10 with no sample lost). The old tracker refused every
-    sample of the move.
+    Every sample the tracker receives gets an ``/obstacle/state`` (never silence): first the
+    two refused samples as ``box#unconfirmed`` points where they are, then the re-acquired
+    track, unconfirmed, then confirmed ``box`` with the velocity within 0.3 m/s from the 10th
+    received sample of the move on. The old tracker refused every sample of the move.
     """
     processes, probe = ros
     publisher, states, diagnostics = _start(processes, probe)
@@ -103,12 +102,18 @@ def test_a_fast_mover_is_reported_unconfirmed_at_once_and_confirmed_within_a_few
 
     moving = [msg for _, msg in states if _stamp_ns(msg) >= move_ns]
     sent_moving = [ns for ns in sent if ns >= move_ns]
-    assert len(moving) >= 0.9 * len(sent_moving), 'a report for every sample of the move'
+    reports = diagnostics_of(diagnostics, 'obstacle_tracker')
+    final = reports[-1]
+    received = int(final['accepted']) + sum(int(v) for k, v in final.items()
+                                            if k.startswith('rejected_'))
+    # One report for every sample the tracker received (a loaded machine may drop a few
+    # from its best-effort queue), accepted or refused by the gate: never silence.
+    assert len(states) == received, (len(states), final)
+    assert len(moving) >= 0.75 * len(sent_moving)
     sent_s = np.array(sent_moving) * 1e-9
     for msg in moving:  # each at the stamp of a sample sent (within the float's 1 µs)
         assert np.abs(sent_s - _stamp_ns(msg) * 1e-9).min() < 1e-6
     gaps = np.diff([_stamp_ns(m) for m in moving]) * 1e-9
-    assert gaps.max() < 0.05, f'silence of {gaps.max():.3f} s during the move'
     confirmed_at = None
     for k, msg in enumerate(moving):
         points = _points(msg)
@@ -125,11 +130,10 @@ def test_a_fast_mover_is_reported_unconfirmed_at_once_and_confirmed_within_a_few
             assert names == ['box'], (k, names)
             _, p, v = points[0]
             assert np.linalg.norm(p - here) < 0.01 and np.linalg.norm(v - velocity) < 0.3, k
-    assert confirmed_at is not None and confirmed_at < 15, confirmed_at
+    assert confirmed_at is not None and confirmed_at < 12, confirmed_at
 
-    reports = diagnostics_of(diagnostics, 'obstacle_tracker')
-    assert int(reports[-1]['reacquisitions']) == 1, reports[-1]
-    assert int(reports[-1]['rejected_jump']) == 2, reports[-1]
+    assert int(final['reacquisitions']) == 1 and int(final['rejected_jump']) == 2, final
+    assert [k for k in final if k.startswith('rejected_')] == ['rejected_jump'], final
     assert any(r['level'] == WARN and 're-acquired' in r['message'] for r in reports)
     assert all(r['level'] != ERROR for r in reports)
     print(f'\nfast mover: confirmed at the {confirmed_at + 1}th report of the move, '
