@@ -336,7 +336,8 @@ def _two_sources(tracker, t_first, frames, second, rng, phase=0.005, twin=None):
 @pytest.mark.parametrize('moving', [False, True])
 def test_an_interleaved_second_source_is_a_conflict_while_it_lasts(moving) -> None:
     """A second source 0.5 m away (standing, or walking at 1 m/s) interleaved with the true
-    one: from its 3rd sample both are reported, it as ``box#conflict`` at rest, and the track
+    one: from its 3rd sample both are reported, it as ``box#conflict`` with its own motion (a
+    line fit through its samples), and the track
     keeps following the first source exactly; 0.2 s after it stops, the conflict is over."""
     rng = np.random.default_rng(11)
     tracker, t = _fed()
@@ -355,7 +356,10 @@ def test_an_interleaved_second_source_is_a_conflict_while_it_lasts(moving) -> No
             assert report.names == ['box', 'box#conflict'], i
             assert tracker.conflict('box', now) == 'two inconsistent streams'
             np.testing.assert_allclose(report.positions[1], second(now), atol=0.005)
-            np.testing.assert_array_equal(report.velocities[1], 0.0)
+            # Its motion from a line through its samples: the walker's 1 m/s along x.
+            expected = np.array([1.0, 0.0, 0.0]) if moving else np.zeros(3)
+            np.testing.assert_allclose(report.velocities[1], expected, atol=0.35 if i < 5
+                                       else 0.15)
         _same(tracker.estimate('box', now), twin.estimate('box', now))
         np.testing.assert_allclose(tracker.estimate('box', now).position,
                                    _position(now - 0.005), atol=0.003)

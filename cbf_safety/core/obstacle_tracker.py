@@ -57,8 +57,10 @@ with the defaults: 100 Hz, window 13, order 2, 1 mm sample noise):
    gives the Savitzky-Golay estimate.
 7. **Conflict**: when the last candidates form such a stream while the track keeps accepting
    samples (two sources interleaved on one topic: two mocap systems, a bag left playing, a
-   spoofer), both are reported: the track under its name, the other stream's newest sample
-   as ``name#conflict`` at rest, for as long as that stream goes on (until it has been silent
+   spoofer), both are reported: the track under its name, the other stream as
+   ``name#conflict`` where and as fast as a line through its last 10 samples says (a spoof
+   that hides a person walking into the arm: at rest, it let the arm reach him, -120 mm;
+   with its motion, 50 mm clear), for as long as that stream goes on (until it has been silent
    for ``stale_timeout_s``); ``conflicts`` counts the episodes. The track does not follow
    the second source (the first one keeps it) and neither is hidden. An input the caller
    knows to have several publishers (:meth:`ObstacleTracker.set_publishers`) has all its
@@ -364,7 +366,8 @@ class ObstacleTracker:
                 obstacle.candidates.remove(sample)
             if sample not in stream:
                 stream.append(sample)
-        del stream[:-int(self.config.reacquire_samples)]
+        # Kept for the conflict point's velocity (a line fit, as a young track's).
+        del stream[:-max(int(self.config.reacquire_samples), int(self.config.confirm_samples))]
         return 'jump'
 
     # ------------------------------------------------------------------------ estimates out
@@ -428,8 +431,9 @@ class ObstacleTracker:
 
         Per obstacle, when fresh (its stamp at most ``stale_timeout_s`` before ``now_s``):
         the track under its name (``#unconfirmed`` while under-sampled); the newest pending
-        candidate as ``#unconfirmed`` and the conflicting stream's newest sample as
-        ``#conflict``, both at rest; all ``#conflict`` while the input has several
+        candidate as ``#unconfirmed``, at rest; the conflicting stream as ``#conflict``,
+        where and as fast as a line through its last samples says; all ``#conflict`` while
+        the input has several
         publishers. The points are carried to the newest stamp among them at constant
         velocity (at most ``stale_timeout_s``, as between two mocap frames; the
         acceleration is kept). With no fresh point the report is empty, stamped ``now_s``.
@@ -452,9 +456,13 @@ class ObstacleTracker:
                 points.append((point_name(name, CONFLICT if several else UNCONFIRMED),
                                pending[-1].stamp_s, pending[-1].position, zero, zero))
             if obstacle.stream and not now_s - obstacle.stream[-1].stamp_s > stale:
-                newest = obstacle.stream[-1]
-                points.append((point_name(name, CONFLICT), newest.stamp_s, newest.position,
-                               zero, zero))
+                # The other stream moves as its samples say (a line fit): a person it
+                # carries, walking into the arm, must be kept clear of with that motion.
+                t = np.array([c.stamp_s for c in obstacle.stream])
+                p = np.array([c.position for c in obstacle.stream])
+                position, velocity, _ = _line_fit(t - t[-1], p)
+                points.append((point_name(name, CONFLICT), float(t[-1]), position, velocity,
+                               zero))
         if not points:
             empty = np.zeros((0, 3))
             return ObstacleStates(float(now_s), [], empty, empty.copy(), empty.copy())

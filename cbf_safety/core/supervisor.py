@@ -21,11 +21,13 @@ Section VII-B), in this order:
    plausible position of unknown motion (``#unconfirmed``: an obstacle faster than the
    tracker's jump test, one reappearing from an occlusion, a track restarted with too few
    samples) brakes and reports ``uncertain``. A person whose velocity is unknown may be
-   closing at any speed, and eq. (17)'s h needs that velocity: braking for the few samples
-   the tracker needs to re-acquire (20-30 ms) costs little, an "optimal" command at task
-   speed toward a person the filter cannot see moving is the failure this rule exists
-   for. A second, inconsistent source (``#conflict``: two streams on one input, or an
-   input with several publishers) reports ``conflict`` (ERROR) for as long as it lasts,
+   closing at any speed, and eq. (17)'s h needs that velocity: braking for the samples the
+   tracker needs to re-acquire and confirm a track (10 at 100 Hz, measured: its velocity
+   within 0.11 m/s then) costs little, an "optimal" command at task speed toward a person
+   the filter cannot see moving is the failure this rule exists for (a 4-10 m/s lunge
+   reached the flange, -9 mm, before this rule and the tracker's re-acquisition). A
+   second, inconsistent source (``#conflict``: two streams on one input, or an input with
+   several publishers) reports ``conflict`` (ERROR) for as long as it lasts,
    and the QP keeps clear of every plausible position (all points, each with its own
    motion) instead of choosing one: braking alone would leave the arm standing in the way
    of a person the wrong stream hides.
@@ -34,6 +36,8 @@ Section VII-B), in this order:
    velocity limit allows, ``|q_chain − q_meas| > q̇_max (t − t_meas + τ + Δt) + tolerance``
    (a restarted or re-homed robot, a controller that refused commands), the chain restarts
    at the predicted state, or at the measured one when the prediction itself is that far.
+   On a stale cycle (braking) a fresh measurement that far restarts the chain at rest
+   there.
    So no command ever lies farther from the last measured position than the velocity limit
    allows over one period plus the delay (plus the measurement's age).
 6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`) on the obstacles at
@@ -230,7 +234,10 @@ class CycleSupervisor:
         if reason is not None:
             if reason.startswith('joint state'):
                 self._joint_lost = True
-            return self._brake(now_s, dt, 'stale', reason, ObstacleSet.empty())
+            # Even braking, the chain may not hold a position the measured robot is far
+            # from (a restarted robot whose state arrives before its prediction does).
+            reanchored = self._reanchor_at_rest(now_s)
+            return self._brake(now_s, dt, 'stale', reason, ObstacleSet.empty(), reanchored)
         reanchored = self._reanchor(now_s)
         obstacles = self.obstacles
         assert obstacles is not None and self.nominal is not None
@@ -305,6 +312,17 @@ class CycleSupervisor:
             safety.reset(measured.q)  # the prediction is off as well: start at rest there
         else:
             safety.reset(plan.q, plan.v)
+        return True
+
+    def _reanchor_at_rest(self, now_s: float) -> bool:
+        """On a stale cycle: restart the chain at rest at a fresh measurement it is far from."""
+        measured = self.measured
+        if measured is None or now_s - measured.stamp_s > self.config.obstacle_timeout_s:
+            return False
+        if not np.any(np.abs(self.filter.q - measured.q)
+                      > self._bound(now_s, measured.stamp_s, 0.0)):
+            return False
+        self.filter.reset(measured.q)
         return True
 
     def _bound(self, now_s: float, measured_s: float, dt: float) -> np.ndarray:
