@@ -326,10 +326,11 @@ class SafetyFilterNode(CbfNode):
         status = decision.status
         if decision.reanchored:
             self.get_logger().warn('command chain re-anchored to the measured robot state')
-        if status != 'optimal':
-            log = (self.get_logger().error if STATUS_LEVELS[status] == 2
-                   else self.get_logger().warn)
-            log(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+        # One call site per severity: rclpy refuses a throttled site changing severity.
+        if status != 'optimal' and STATUS_LEVELS[status] == 2:
+            self.get_logger().error(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+        elif status != 'optimal':
+            self.get_logger().warn(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
         elif self.last_status not in ('', 'optimal'):
             self.get_logger().info('back to optimal QP solutions', throttle_duration_sec=1.0)
         self.last_status = status
