@@ -278,8 +278,10 @@ def test_bad_mocap_samples_are_rejected_counted_and_never_reach_the_filter(ros):
     The test publishes a box moving at 0.1 m/s along x at 100 Hz, stamped now, with one bad
     sample of each kind in place of a good one. Every bad one is counted by reason in the
     tracker's /diagnostics (WARN while it happens, with the rejection rate);
-    ``/obstacle/state`` (all the filter ever sees of the mocap) has one estimate per accepted
-    sample, all finite and on the true track.
+    ``/obstacle/state`` (all the filter ever sees of the mocap) has one report per accepted
+    sample, plus one for the 1 m jump (a candidate: a position, unconfirmed, which the filter
+    brakes for, never an estimate); the track's point is finite and on the true track; the
+    first 9 reports (a new track) and the jump's two are ``box#unconfirmed``.
     """
     processes, probe = ros
     processes.start('obstacle_tracker')
@@ -348,10 +350,14 @@ def test_bad_mocap_samples_are_rejected_counted_and_never_reach_the_filter(ros):
             announced[reason] = announced.get(reason, 0) + int(number)
     assert announced == expected
 
-    assert len(estimates) == accepted  # one per accepted sample, none for a rejected one
+    # One per accepted sample and one for the jump; no report for the other rejections.
+    assert len(estimates) == accepted + 1
+    names = [msg.joint_names for _, msg in estimates]
+    assert names[:9] == [['box#unconfirmed']] * 9  # the young track, velocity not confirmed
+    assert names.count(['box', 'box#unconfirmed']) == 2  # the jump's frame and the next
+    assert all(n == ['box'] for n in names[9:] if n != ['box', 'box#unconfirmed'])
     for n, (_, msg) in enumerate(estimates):
-        assert msg.joint_names == ['box']
-        point = msg.points[0]
+        point = msg.points[0]  # the track's point
         p = point.transforms[0].translation
         values = [p.x, p.y, p.z, *(getattr(point.velocities[0].linear, a) for a in 'xyz'),
                   *(getattr(point.accelerations[0].linear, a) for a in 'xyz')]
@@ -381,6 +387,12 @@ RUN_TIME_REFUSALS = [
     ('safety_filter', 'obstacle_radius', 5.0), ('safety_filter', 'obstacle_timeout', 0.0),
     ('safety_filter', 'max_joint_acceleration', [8.0, 8.0]),
     ('safety_filter', 'max_joint_velocity', [-1.0]), ('safety_filter', 'rate', 500.0),
+    # Safety limits may only be lowered at run time (issue 10: 20 rad/s and 10 s were taken).
+    ('safety_filter', 'max_joint_velocity', [2.05]),
+    ('safety_filter', 'max_joint_velocity', [1.0, 1.0, 1.0, 1.0, 1.0, 2.5]),
+    ('safety_filter', 'max_joint_acceleration', [20.0]),
+    ('safety_filter', 'obstacle_timeout', 0.4), ('safety_filter', 'obstacle_timeout', 10.0),
+    ('obstacle_tracker', 'stale_timeout', 0.3), ('obstacle_tracker', 'stale_timeout', 10.0),
     ('obstacle_tracker', 'stale_timeout', math.nan), ('obstacle_tracker', 'max_speed', 0.0),
     ('obstacle_tracker', 'window', 7), ('nominal_trajectory', 'speed', 5.0),
     ('nominal_trajectory', 'kp', 'stiff'),
@@ -414,6 +426,11 @@ def test_bad_parameters_at_run_time_are_refused_with_a_reason_and_the_old_value_
     result = probe.result(clients['safety_filter'].set_parameters(
         [Parameter('a_max', value=2.5)]))
     assert result.results[0].successful
+    # Lowering a limit is taken; raising it back to its start value is, too.
+    for value in ([1.5], [1.5, 1.5, 1.0, 1.0, 1.0, 1.0], [2.0]):
+        result = probe.result(clients['safety_filter'].set_parameters(
+            [Parameter('max_joint_velocity', value=value)]))
+        assert result.results[0].successful, (value, result.results[0].reason)
     for node in nodes:
         assert processes.processes[node].poll() is None, processes.log(node)
         assert 'Traceback' not in processes.log(node)

@@ -55,7 +55,11 @@ class ObstacleSet:
 
 
 def _per_joint(name: str, value: float | ArrayLike, n: int) -> np.ndarray:
-    array = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+    given = np.asarray(value, dtype=float)
+    if given.size not in (1, n):
+        raise ConfigError(f'{name} needs one value or {n} (one per joint), got {given.size}')
+    array = np.broadcast_to(given.reshape(-1)[:n] if given.size == n else given.reshape(()),
+                            (n,)).copy()
     if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
         raise ConfigError(f'{name} must be > 0 (a scalar or {n} values), got {value!r}')
     return array
