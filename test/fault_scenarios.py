@@ -63,6 +63,20 @@ def lunge(speed_mps: float, duration_s: float = 5.0, seed: int = 5):
                                    (duration_s, stop)]), seed)
 
 
+def pursuit(speed_mps: float, duration_s: float = 5.0, seed: int = 6):
+    """The box runs at the flange at ``speed_mps`` and on through it, beyond any escape.
+
+    From 2.0 s along −x from x = 1.8 m, through the line at y = 0.19 m and on to x = −0.2 m
+    (a person falling onto the arm): faster than the arm can get out of the way.
+    """
+    t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
+    start = np.array([1.8, 0.19, 0.5])
+    end = np.array([-0.2, 0.19, 0.5])
+    arrive = 2.0 + float(np.linalg.norm(start - end)) / speed_mps
+    return _recording(t, _path(t, [(0.0, start), (2.0, start), (arrive, end),
+                                   (duration_s, end)]), seed)
+
+
 def reappearance(duration_s: float = 6.0, seed: int = 2):
     """The box is occluded at 1.5 s far away and reappears at 2.5 s on the line, moving.
 

@@ -120,3 +120,26 @@ def test_jittered_cycles_keep_every_stamp_velocity_within_the_limit():
     assert np.abs(log.v_cmd).max() > 0.2
     assert np.abs(np.diff(log.q_cmd, axis=0) / dt).max() <= V_MAX * (1 + 1e-9)
     assert np.abs(np.diff(log.v_cmd, axis=0) / dt).max() <= A_MAX * (1 + 1e-9)
+
+
+@pytest.mark.parametrize('speed', [3.0, 8.0])
+def test_a_pursuer_beyond_escape_meets_an_arm_that_brakes_or_retreats(speed):
+    """A body crossing the flange's place at 3 and 8 m/s, on through the line (a fall). At
+    3 m/s the arm gets out of the way; at 8 m/s no arm at these limits can, and the filter
+    brakes (the motion is unconfirmed for the first 0.1 s) and then escapes: in contact the
+    arm's own speed toward the body stays below the task's 0.25 m/s, as ISO/TS 15066 asks
+    of a contact that cannot be avoided (protective stop: at least slow)."""
+    log = run_closed_loop(CONFIG, *scenarios.pursuit(speed), obstacle_name='box')
+    distance = log.distance_actual.min(axis=1)
+    if speed <= 3.0:
+        assert distance.min() > 0.0
+        return
+    contact = np.flatnonzero(distance < 0.0)
+    assert contact.size > 0  # not avoidable: the test would be wrong otherwise
+    for i in contact:
+        k = int(np.argmin(log.distance_actual[i]))
+        now, before = ROBOT.positions(log.q_actual[i])[0][k], \
+            ROBOT.positions(log.q_actual[i - 1])[0][k]
+        body = log.obstacle_recorded[i]
+        toward = (np.linalg.norm(before - body) - np.linalg.norm(now - body)) / PERIOD
+        assert toward < CONFIG.task.speed, (i, toward)
