@@ -446,6 +446,8 @@ START_REFUSALS = [
     ('safety_filter', ('gamma:=.nan',), 'gamma must be finite'),
     ('safety_filter', ('a_max:=fast',), 'a_max must be of type float'),
     ('robot_driver_sim', ('initial_positions:=[0.0, 0.0]',), 'initial_positions needs 6'),
+    ('safety_filter', ('max_joint_velocity:=[3.0]',),
+     'max_joint_velocity exceeds the URDF velocity limit of joint_1 (3 > 2.0944 rad/s)'),
 ]
 
 

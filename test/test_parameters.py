@@ -80,3 +80,19 @@ def test_readme_documents_every_parameter() -> None:
             assert f'| `{node}` | `{spec.name}` |' in readme, (node, spec.name)
     for spec in SHARED_PARAMETERS:
         assert f'| `{spec.name}` |' in readme, spec.name
+
+
+def test_safety_limits_may_only_be_lowered_at_run_time() -> None:
+    """tighten_only limits: at most the start value, element by element; others unchecked."""
+    from cbf_safety.parameters import PARAMETERS, tightened
+    specs = {s.name: s for s in PARAMETERS['safety_filter']}
+    velocity, gamma = specs['max_joint_velocity'], specs['gamma']
+    assert tightened(velocity, [2.0], [1.5]) is None
+    assert tightened(velocity, [2.0], [2.0, 1.0, 1.0, 1.0, 1.0, 1.0]) is None
+    assert 'may only be lowered' in tightened(velocity, [2.0], [2.1])
+    assert 'exceeds the start value [1, 2]' in tightened(velocity, [1.0, 2.0], [1.5])
+    assert tightened(specs['obstacle_timeout'], 0.25, 0.3) is not None
+    assert tightened(gamma, 5.0, 50.0) is None  # γ is tuned live, both ways
+    tightening = {s.name for specs_ in PARAMETERS.values() for s in specs_ if s.tighten_only}
+    assert tightening == {'max_joint_velocity', 'max_joint_acceleration', 'obstacle_timeout',
+                          'stale_timeout'}
