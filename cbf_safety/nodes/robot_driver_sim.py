@@ -37,7 +37,8 @@ last accepted one and whose every joint is within ``v_max`` times one ``/joint_s
 above. So a sender resumes by streaming again from the position ``/joint_states`` reports
 (a restarted ``safety_filter`` does: its command chain starts at the predicted state, the
 held position once its predecessor's commands are τ old); a stream that moved on while it
-was refused stays refused. A resume's step is thus never beyond the limits.
+was refused stays refused, a ``safety_filter`` that kept running through the stop included
+(its chain moved on): restart it. A resume's step is thus never beyond the limits.
 
 ``/diagnostics`` (10 Hz, status ``robot_driver_sim``): OK while commands are accepted (or
 none came yet), ERROR ``protective stop: <reason>`` during a stop; key-values ``state``
