@@ -29,20 +29,18 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TransformStamped
 from rclpy.parameter import Parameter, parameter_value_to_python
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt64
-from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety import launcher
 from cbf_safety.bag_io import ResultBagWriter, stamp_fields
 from cbf_safety.cli import main
 from cbf_safety.core.closed_loop import ExperimentConfig
 from cbf_safety.parameters import load_parameter_file
-from fault_helpers import (OBSTACLE_TOPIC, WALK_AROUND, clearances, command_arrays,
-                           diagnostics_of, write_pieces)
+from fault_helpers import (DEEP, OBSTACLE_TOPIC, WALK_AROUND, clearances, command_arrays,
+                           diagnostics_of, start_tracker_with_publisher, write_pieces)
 from node_harness import CONFIG, NodeProcesses, RosProbe, private_domain, ros_session
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
@@ -58,9 +56,6 @@ LATENCY_S = 0.15
 
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
 WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""The probe's subscriptions: reliable and deep, so it sees every command in order."""
 
 
 @pytest.fixture
@@ -99,9 +94,10 @@ def rest_after(received: np.ndarray, v: np.ndarray, after: float) -> int:
     return int(index)
 
 
-def assert_within_joint_limits(v: np.ndarray) -> float:
-    """Every command: |q̇| within its limit, |q̈| (per filter period) within its limit."""
-    qdd = np.abs(np.diff(v, axis=0)) * RATE_HZ
+def assert_within_joint_limits(v: np.ndarray, stamps: np.ndarray) -> float:
+    """Every command: |q̇| within its limit, |q̈| (between two commands' stamps) within its
+    limit (the filter integrates over the time since its last command, not the period)."""
+    qdd = np.abs(np.diff(v, axis=0)) / np.diff(stamps)[:, None]
     assert np.abs(v).max() <= SPEED_LIMIT * (1 + 1e-9)
     assert qdd.max() <= ACCEL_LIMIT * (1 + 1e-9), qdd.max()
     return float(qdd.max())
@@ -158,8 +154,8 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path)
     k = int(np.argmax(np.diff(arrivals)))
     lost, back = arrivals[k], arrivals[k + 1]
     assert back - lost == pytest.approx(2.5, abs=0.2)
-    received, _, q, v = command_arrays(run.commands)
-    qdd_max = assert_within_joint_limits(v)
+    received, stamps, q, v = command_arrays(run.commands)
+    qdd_max = assert_within_joint_limits(v, stamps)
     stop_s, _ = assert_brakes_and_holds(received, q, v, lost, back)
 
     stale = stale_reports(run, lost + stop_s, back)
@@ -244,8 +240,8 @@ def test_killed_tracker_stops_the_robot_a_restarted_one_resumes_and_lost_joint_s
     probe.spin_for(1.2)
     end = time.monotonic()
 
-    received, _, q, v = command_arrays(run.commands)
-    qdd_max = assert_within_joint_limits(v)
+    received, stamps, q, v = command_arrays(run.commands)
+    qdd_max = assert_within_joint_limits(v, stamps)
     # Killed tracker: stop and hold until the new tracker's estimates arrive.
     tracker_stop_s, _ = assert_brakes_and_holds(received, q, v, killed, restarted)
     stale = stale_reports(run, killed + tracker_stop_s, restarted)
@@ -284,14 +280,7 @@ def test_bad_mocap_samples_are_rejected_counted_and_never_reach_the_filter(ros):
     first 9 reports (a new track) and the jump's two are ``box#unconfirmed``.
     """
     processes, probe = ros
-    processes.start('obstacle_tracker')
-    estimates = probe.record('/obstacle/state', MultiDOFJointTrajectory, DEEP)
-    diagnostics = probe.record('/diagnostics', DiagnosticArray, DEEP)
-    publisher = probe.node.create_publisher(TransformStamped, OBSTACLE_TOPIC,
-                                            qos_profile_sensor_data)
-    probe.parameters('obstacle_tracker', timeout=30.0)
-    assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0)
-    probe.spin_for(0.5)  # the tracker's side of the match
+    publisher, estimates, diagnostics = start_tracker_with_publisher(processes, probe)
 
     def sample(stamp_ns: int, x: float, y: float = 0.0, z: float = 0.5) -> TransformStamped:
         msg = TransformStamped()

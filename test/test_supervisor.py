@@ -248,3 +248,27 @@ def test_the_journal_replays_to_the_same_commands_bit_for_bit(robot, q0, tmp_pat
 def test_statuses_rank_from_best_to_worst():
     """The summary keeps the worst status of its cycles and its reason."""
     assert STATUSES.index('optimal') < STATUSES.index('stale') < STATUSES.index('conflict')
+
+
+def test_a_robot_that_holds_still_re_anchors_the_chain_to_it_within_a_few_cycles(robot, q0):
+    """A controller in a protective stop holds still and refuses steps: the prediction says
+    so (it stays at the held position), and the chain restarts there, at rest, as soon as
+    the two part by more than q̇_max (t − t_m) + tolerance; then it stays with the robot,
+    so the controller's resume rule (a command within a period's motion) can be met."""
+    sup = _supervisor(robot, q0)
+    _run(sup, PERIOD * np.arange(1, 60))  # moving
+    held = sup.filter.q.copy()
+    first = None
+    for i in range(60, 120):
+        t = i * PERIOD
+        sup.on_measured(t, held)
+        sup.on_plan(t + DELAY, held, np.zeros(robot.n))  # measured at t: it stood still
+        sup.on_nominal(t + DELAY, U_TOWARD_END)
+        sup.on_obstacles(_obstacles(t + DELAY))
+        decision = sup.cycle(t)
+        if decision.reanchored and first is None:
+            first = i
+        if first is not None:  # from then on the chain stays with the robot
+            tolerance = sup.config.reanchor_tolerance_rad
+            assert np.abs(decision.command.q - held).max() <= tolerance + V_MAX * PERIOD
+    assert first is not None and first - 60 <= 3

@@ -78,10 +78,15 @@ class ExperimentConfig:
     def __post_init__(self) -> None:
         fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
 
-    def supervisor(self, delay_s: float | None = None) -> SupervisorConfig:
-        """Return the per-cycle supervisor's configuration (``delay_s`` overrides τ)."""
-        return SupervisorConfig(delay_s=self.delay_s if delay_s is None else delay_s,
-                                obstacle_timeout_s=self.obstacle_timeout_s)
+    def supervisor(self) -> SupervisorConfig:
+        """Return the per-cycle supervisor's configuration.
+
+        Without the predictor the filter does not know of the delay: its inputs refer to
+        now (τ = 0 for it), and its plan is the bare measurement.
+        """
+        return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
+                                obstacle_timeout_s=self.obstacle_timeout_s,
+                                plan_is_prediction=self.use_predictor)
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""
@@ -96,9 +101,9 @@ class LoopFaults:
     Times are seconds from the recording's first sample.
 
     Attributes:
-        joint_state_gaps: (start, end) windows without a robot state: no measured or
-            predicted joint state and so no nominal acceleration reaches the supervisor
-            (a dead driver, a cut cable).
+        joint_state_gaps: (start, end) windows of a dead driver: no measured or predicted
+            joint state and so no nominal acceleration reaches the supervisor, and no
+            command reaches the robot, which holds.
         robot_restarts: (time, offset) pairs: at that time the robot stands ``offset`` (n,)
             rad from where it was, at rest, and follows new commands from there (a
             restarted, re-homed controller).
@@ -184,9 +189,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     robot = config.robot()
     q0 = solve_pose(robot, config.task.line_start, FLANGE_DOWN, np.array(config.start_guess))
     safety = ArmSafetyFilter(robot, fcfg, q0)
-    # Without the predictor the filter does not know of the delay: its inputs refer to now.
-    lookahead = delay_s = float(config.delay_s) if config.use_predictor else 0.0
-    supervisor = CycleSupervisor(safety, config.supervisor(delay_s))
+    supervisor = CycleSupervisor(safety, config.supervisor())
+    lookahead = supervisor.config.delay_s
     estimate = None
     u_des = np.zeros(6)
     task = LineTask(config.task, FLANGE_DOWN)
@@ -294,7 +298,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 log.obstacle_predicted[i] = decision.obstacles.positions[0]
         log.step_us[i] = command.step_time_s * 1e6
         predictor.record_command(t, command.q, command.v)
-        plant.command(t, command.q, command.v)
+        if not _inside(faults.joint_state_gaps, t - t0):  # a dead driver hears nothing
+            plant.command(t, command.q, command.v)
         log.q_cmd[i], log.v_cmd[i], log.q_actual[i] = command.q, command.v, q_meas
         log.v_actual[i] = v_meas
 

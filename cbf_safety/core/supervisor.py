@@ -31,15 +31,20 @@ Section VII-B), in this order:
    and the QP keeps clear of every plausible position (all points, each with its own
    motion) instead of choosing one: braking alone would leave the arm standing in the way
    of a person the wrong stream hides.
-5. **Re-anchoring** of the command chain to the robot: when the joint state was lost (stale)
-   and is back, or when the chain lies farther from the last *measured* position than the
-   velocity limit allows, ``|q_chain − q_meas| > q̇_max (t − t_meas + τ + Δt) + tolerance``
+5. **Re-anchoring** of the command chain to the robot: when the chain lies farther from the
+   last *measured* position than the velocity limit allows,
+   ``|q_chain − q_meas| > q̇_max (t − t_meas + τ) + tolerance`` before this cycle's step
    (a restarted or re-homed robot, a controller that refused commands), the chain restarts
    at the predicted state, or at the measured one when the prediction itself is that far.
    On a stale cycle (braking) a fresh measurement that far restarts the chain at rest
-   there.
-   So no command ever lies farther from the last measured position than the velocity limit
-   allows over one period plus the delay (plus the measurement's age).
+   there. With the delay predictor, the chain also restarts at the prediction when the two
+   part by more than ``q̇_max (t − t_m) + tolerance`` (t_m the measurement's stamp): the
+   robot does not follow the commands (a controller in a protective stop holds still, and
+   would refuse a chain that stayed 0.06 rad off for ever). A chain within both bounds is
+   kept, also after the joint state was lost and is back (a robot that did not move):
+   restarting it at a prediction would step the velocity. So no command ever lies farther
+   from the last measured position than the velocity limit allows over one period plus
+   the delay (plus the measurement's age).
 6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`) on the obstacles at
    t + τ: a fresh prediction (at most ``carry_limit_s`` old) carried with its velocity and
    acceleration; an older one (the mocap stream paused) held where it was, at rest, and
@@ -90,6 +95,10 @@ class SupervisorConfig:
         max_step_periods: longest integration step, in control periods.
         reanchor_tolerance_rad: allowance beyond the velocity bound before the chain is
             re-anchored to the measured robot, rad (tracking error of a real controller).
+        plan_is_prediction: the plan is the delay predictor's (q_meas + q_cmd(t_m) −
+            q_cmd(t_m − τ)), so a robot that follows the commands has the chain within
+            q̇_max (t − t_m) of it; False when the plan is the bare measurement (the
+            no-predictor ablation), which lags the chain by the unknown delay.
     """
 
     delay_s: float = 0.1
@@ -98,6 +107,7 @@ class SupervisorConfig:
     max_future_s: float = 0.05
     max_step_periods: float = 2.0
     reanchor_tolerance_rad: float = 0.02
+    plan_is_prediction: bool = True
 
     def __post_init__(self) -> None:
         fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
@@ -155,7 +165,6 @@ class CycleSupervisor:
         self.command_publishers = 1
         self.started = False
         self.last_stamp = -math.inf
-        self._joint_lost = False
         self._carry = self._carrier(config)
 
     @staticmethod
@@ -232,8 +241,6 @@ class CycleSupervisor:
 
         reason = self._stale(target)
         if reason is not None:
-            if reason.startswith('joint state'):
-                self._joint_lost = True
             # Even braking, the chain may not hold a position the measured robot is far
             # from (a restarted robot whose state arrives before its prediction does).
             reanchored = self._reanchor_at_rest(now_s)
@@ -298,20 +305,27 @@ class CycleSupervisor:
         """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
         plan, measured, safety = self.plan, self.measured, self.filter
         assert plan is not None
-        reanchor = self._joint_lost
-        self._joint_lost = False
+        tolerance = self.config.reanchor_tolerance_rad
+        reanchor = False
         if measured is not None:
             # The chain now, before this cycle's step of at most q̇_max Δt: the command
             # then lies within the bound with Δt.
             bound = self._bound(now_s, measured.stamp_s, 0.0)
-            reanchor = reanchor or bool(np.any(np.abs(safety.q - measured.q) > bound))
+            reanchor = bool(np.any(np.abs(safety.q - measured.q) > bound))
+        if not reanchor and self.config.plan_is_prediction:
+            # A robot that does not follow the commands (a controller in a protective stop
+            # holds still): the prediction, where the commands up to its measurement have
+            # brought the robot, parts from the chain by more than the motion since.
+            since = max(now_s - (plan.stamp_s - self.config.delay_s), 0.0)
+            reanchor = bool(np.any(np.abs(safety.q - plan.q)
+                                   > safety.max_velocity * since + tolerance))
         if not reanchor:
             return False
         if measured is not None and np.any(
                 np.abs(plan.q - measured.q) > self._bound(now_s, measured.stamp_s, 0.0)):
             safety.reset(measured.q)  # the prediction is off as well: start at rest there
-        else:
-            safety.reset(plan.q, plan.v)
+        else:  # the robot's own motion, within the limit (a prediction can overshoot it)
+            safety.reset(plan.q, np.clip(plan.v, -safety.max_velocity, safety.max_velocity))
         return True
 
     def _reanchor_at_rest(self, now_s: float) -> bool:
