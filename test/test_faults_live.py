@@ -170,8 +170,17 @@ def test_a_second_command_publisher_stops_the_robot_with_an_error(ros, tmp_path)
     assert probe.spin_until(lambda: bool(run.commands) and run.commands[-1][0] > gone
                             and float(np.abs(run.commands[-1][1].velocity).max()) > 0.05,
                             10.0), 'the task did not resume'
+    # The robot itself moves again: the driver's protective stop (it refused the merged
+    # stream) ends once the filter's chain is back at the held position.
+
+    def robot_moves() -> bool:
+        later = [np.array(m.position) for t, m in run.states if t > gone]
+        return len(later) > 2 and float(np.ptp(np.array(later), axis=0).max()) > 0.01
+
+    assert probe.spin_until(robot_moves, 10.0), processes.log('robot_driver_sim')[-2000:]
+    resumed = time.monotonic() - gone
     print(f'\nsecond publisher: conflict reported {detected:.2f} s after it appeared, '
-          f'then at rest and held')
+          f'then at rest and held; the robot moving again {resumed:.2f} s after it left')
 
 
 def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
