@@ -192,12 +192,13 @@ def _recording(cycles: list[Cycle], qps: list[QPInstance], obstacles: int) -> It
             super().__init__(robot, config, q0, max_obstacles=obstacles)
             self.qp = _Recorder(self.qp, qps)  # type: ignore[assignment]
 
-        def step(self, plan_q, plan_v, box, u_des):  # noqa: D102
+        def step(self, plan_q, plan_v, box, u_des, dt_s=None):  # noqa: D102
             cycle = Cycle(np.array(plan_q, dtype=float), np.array(plan_v, dtype=float),
                           np.array([box.positions[0], box.velocities[0],
                                     box.accelerations[0]]),
                           np.array(u_des, dtype=float), self.q.copy(), self.v.copy())
-            command = super().step(plan_q, plan_v, obstacle_cloud(cycle, obstacles), u_des)
+            command = super().step(plan_q, plan_v, obstacle_cloud(cycle, obstacles), u_des,
+                                   dt_s)
             cycles.append(replace(cycle, barrier=float(np.min(command.barrier))))
             return command
 
