@@ -86,6 +86,7 @@ class ExperimentConfig:
         """
         return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
                                 obstacle_timeout_s=self.obstacle_timeout_s,
+                                robot_delay_s=self.delay_s,
                                 plan_is_prediction=self.use_predictor)
 
     def robot(self) -> RobotModel:

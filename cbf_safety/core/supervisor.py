@@ -95,6 +95,9 @@ class SupervisorConfig:
         max_step_periods: longest integration step, in control periods.
         reanchor_tolerance_rad: allowance beyond the velocity bound before the chain is
             re-anchored to the measured robot, rad (tracking error of a real controller).
+        robot_delay_s: the robot's own command delay for the bound of rule 5, s; None for
+            ``delay_s`` (they differ only in the no-predictor ablation, where the filter's
+            inputs refer to now but the robot still lags its commands by τ).
         plan_is_prediction: the plan is the delay predictor's (q_meas + q_cmd(t_m) −
             q_cmd(t_m − τ)), so a robot that follows the commands has the chain within
             q̇_max (t − t_m) of it; False when the plan is the bare measurement (the
@@ -107,12 +110,15 @@ class SupervisorConfig:
     max_future_s: float = 0.05
     max_step_periods: float = 2.0
     reanchor_tolerance_rad: float = 0.02
+    robot_delay_s: float | None = None
     plan_is_prediction: bool = True
 
     def __post_init__(self) -> None:
         fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
         fields_nonnegative(self, ('delay_s', 'carry_limit_s', 'max_future_s',
                                   'reanchor_tolerance_rad'))
+        if self.robot_delay_s is not None:
+            fields_nonnegative(self, ('robot_delay_s',))
 
 
 @dataclass(slots=True)
@@ -341,7 +347,9 @@ class CycleSupervisor:
 
     def _bound(self, now_s: float, measured_s: float, dt: float) -> np.ndarray:
         """Farthest a command may lie from the measured position, per joint, rad."""
-        horizon = max(now_s - measured_s, 0.0) + self.config.delay_s + dt
+        delay = self.config.robot_delay_s
+        horizon = max(now_s - measured_s, 0.0) + dt + (
+            self.config.delay_s if delay is None else delay)
         return self.filter.max_velocity * horizon + self.config.reanchor_tolerance_rad
 
     def command_bound(self, now_s: float) -> np.ndarray | None:
