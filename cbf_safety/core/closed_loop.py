@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig
-from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_nonnegative
 from cbf_safety.core.inverse_kinematics import solve_pose
@@ -208,10 +208,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     restarts = sorted(faults.robot_restarts)
     # The command histories must hold every command of the delay: the shortest cycle counts.
     max_rate_hz = 1.0 / min(period, float(np.min(np.diff(times), initial=period)))
-    predictor = DelayPredictor(DelayPredictorConfig(
-        delay_s=delay, use_acceleration=config.predict_acceleration,
-        max_horizon_s=max(0.5, delay + config.obstacle_timeout_s)), robot.n,
-        max_rate_hz=max_rate_hz)
+    predictor = DelayPredictor(pipeline_config(delay, config.predict_acceleration), robot.n,
+                               max_rate_hz=max_rate_hz)
     plant = DelayLineRobot(delay, q0, max_rate_hz=max_rate_hz)
 
     order = np.argsort(log_stamps_s, kind='stable')

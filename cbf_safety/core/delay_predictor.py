@@ -66,6 +66,20 @@ class DelayPredictorConfig:
                               f'got {self.max_horizon_s!r}')
 
 
+#: Longest obstacle extrapolation beyond the delay, s: the default obstacle timeout of the
+#: safety filter (older predictions stop the robot anyway).
+EXTRA_HORIZON_S = 0.25
+
+
+def pipeline_config(delay_s: float, use_acceleration: bool) -> DelayPredictorConfig:
+    """Return the ``delay_predictor`` node's configuration (the offline loop's too).
+
+    The horizon is max(0.5, τ + :data:`EXTRA_HORIZON_S`) s.
+    """
+    return DelayPredictorConfig(delay_s=float(delay_s), use_acceleration=bool(use_acceleration),
+                                max_horizon_s=max(0.5, float(delay_s) + EXTRA_HORIZON_S))
+
+
 class DelayPredictor:
     """Predicts robot and obstacle states at the moment a command takes effect (Sec. VII-B).
 

@@ -23,16 +23,12 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig, pipeline_config
 from cbf_safety.nodes.common import (CbfNode, NodeParameters, ObstacleStates, STATE_QOS,
                                      joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
                                      obstacle_state_msg, obstacle_states, spin_node, stamp_to_s)
 
 NODE = 'delay_predictor'
-
-#: Longest obstacle extrapolation beyond the delay, s: as the offline replay, the default
-#: obstacle timeout of the safety filter (older estimates stop the robot anyway).
-EXTRA_HORIZON_S = 0.25
 
 
 class DelayPredictorNode(CbfNode):
@@ -58,9 +54,7 @@ class DelayPredictorNode(CbfNode):
         self.get_logger().info(f'predicting {self.delay:g} s ahead')
 
     def _config(self) -> DelayPredictorConfig:
-        return DelayPredictorConfig(
-            delay_s=self.delay, use_acceleration=bool(self.params['predict_acceleration']),
-            max_horizon_s=max(0.5, self.delay + EXTRA_HORIZON_S))
+        return pipeline_config(self.delay, bool(self.params['predict_acceleration']))
 
     def _apply(self, _values: dict, _changed: set[str]) -> None:
         # Only predict_acceleration can change: it concerns the (stateless) obstacle
