@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 import tempfile
 import time
@@ -365,7 +366,9 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
         raise KeyboardInterrupt(stop.requested)
     assert subscriber is not None
     stats = live_statistics(rate_hz, subscriber.samples)
-    solver = str(values['safety_filter']['qp_solver'])
+    # The solver that ran, as the filter's start line names it (the parameter asked for it).
+    ran = re.search(r'filtering at \S+ Hz with (\w+)', processes.log('safety_filter'))
+    solver = ran.group(1) if ran else 'unknown'
     points = len(values['safety_filter']['control_points'])
     row: dict[str, Any] = {
         'part': 'live', 'solver': solver, 'm': points, 'points': points, 'obstacles': 1,
