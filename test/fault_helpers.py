@@ -14,6 +14,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TransformStamped
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.bag_io import ResultBagWriter, read_obstacle_recording
 from cbf_safety.core.closed_loop import ExperimentConfig
@@ -23,6 +28,25 @@ WALK_AROUND = ROOT / 'bags' / 'walk_around'
 OBSTACLE_TOPIC = '/vicon/box/box'
 MAX_TRACK_GAP_S = 0.2
 """Longest gap between two played samples that clearance interpolates across, s."""
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+"""The probe's subscriptions: reliable and deep, so it sees every message in order."""
+
+
+def start_tracker_with_publisher(processes: Any, probe: Any) -> tuple[Any, list, list]:
+    """Start ``obstacle_tracker`` and a probe publisher on its input, matched both ways.
+
+    Returns the publisher and the probe's records of /obstacle/state and /diagnostics.
+    """
+    processes.start('obstacle_tracker')
+    states = probe.record('/obstacle/state', MultiDOFJointTrajectory, DEEP)
+    diagnostics = probe.record('/diagnostics', DiagnosticArray, DEEP)
+    publisher = probe.node.create_publisher(TransformStamped, OBSTACLE_TOPIC,
+                                            qos_profile_sensor_data)
+    probe.parameters('obstacle_tracker', timeout=30.0)
+    assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0)
+    probe.spin_for(0.5)  # the tracker's side of the match
+    return publisher, states, diagnostics
 
 
 def stamp_s(msg: Any) -> float:

@@ -15,19 +15,16 @@ from typing import Iterator
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import TransformStamped
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import qos_profile_sensor_data
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from fault_helpers import OBSTACLE_TOPIC, diagnostics_of
+from fault_helpers import OBSTACLE_TOPIC, diagnostics_of, start_tracker_with_publisher
 from node_harness import NodeProcesses, RosProbe, ros_session
 
 WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
 ERROR = int.from_bytes(DiagnosticStatus.ERROR, 'little')
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
-                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 START = np.array([1.0, -1.0, 0.5])
 
 
@@ -46,19 +43,6 @@ def _sample(stamp_ns: int, p: np.ndarray) -> TransformStamped:
     t.x, t.y, t.z = (float(v) for v in p)
     msg.transform.rotation.w = 1.0
     return msg
-
-
-def _start(processes: NodeProcesses, probe: RosProbe):
-    """Start the tracker; return the probe's publisher, /obstacle/state and /diagnostics."""
-    processes.start('obstacle_tracker')
-    states = probe.record('/obstacle/state', MultiDOFJointTrajectory, DEEP)
-    diagnostics = probe.record('/diagnostics', DiagnosticArray, DEEP)
-    publisher = probe.node.create_publisher(TransformStamped, OBSTACLE_TOPIC,
-                                            qos_profile_sensor_data)
-    probe.parameters('obstacle_tracker', timeout=30.0)
-    assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0)
-    probe.spin_for(0.5)  # the tracker's side of the match
-    return publisher, states, diagnostics
 
 
 def _points(msg: MultiDOFJointTrajectory) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -82,7 +66,7 @@ def test_a_fast_mover_is_reported_unconfirmed_at_once_and_confirmed_within_a_few
     received sample of the move on. The old tracker refused every sample of the move.
     """
     processes, probe = ros
-    publisher, states, diagnostics = _start(processes, probe)
+    publisher, states, diagnostics = start_tracker_with_publisher(processes, probe)
     clock = probe.node.get_clock()
     velocity = np.array([0.0, 5.0, 0.0])
     sent: list[int] = []
@@ -150,7 +134,7 @@ def test_a_second_publisher_on_the_input_is_a_conflict(ros):
     again and the diagnostics are no longer ERROR.
     """
     processes, probe = ros
-    publisher, states, diagnostics = _start(processes, probe)
+    publisher, states, diagnostics = start_tracker_with_publisher(processes, probe)
     clock = probe.node.get_clock()
     spoofer = RosProbe(processes.domain, 'spoofer')
     try:
