@@ -26,6 +26,10 @@ from cbf_safety.core.closed_loop import ExperimentConfig
 ROOT = Path(__file__).resolve().parents[1]
 WALK_AROUND = ROOT / 'bags' / 'walk_around'
 OBSTACLE_TOPIC = '/vicon/box/box'
+STAMP_TOLERANCE = 1e-4
+"""Relative allowance on rates computed from two commands' stamps: the nodes' clock in float
+seconds since the epoch resolves 0.24 µs, 3e-5 of an 8 ms period (the integration step and
+the stamp's nanoseconds can differ by that much)."""
 MAX_TRACK_GAP_S = 0.2
 """Longest gap between two played samples that clearance interpolates across, s."""
 DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,

@@ -39,8 +39,9 @@ from cbf_safety.bag_io import ResultBagWriter, stamp_fields
 from cbf_safety.cli import main
 from cbf_safety.core.closed_loop import ExperimentConfig
 from cbf_safety.parameters import load_parameter_file
-from fault_helpers import (DEEP, OBSTACLE_TOPIC, WALK_AROUND, clearances, command_arrays,
-                           diagnostics_of, start_tracker_with_publisher, write_pieces)
+from fault_helpers import (DEEP, OBSTACLE_TOPIC, STAMP_TOLERANCE, WALK_AROUND, clearances,
+                           command_arrays, diagnostics_of, start_tracker_with_publisher,
+                           write_pieces)
 from node_harness import CONFIG, NodeProcesses, RosProbe, private_domain, ros_session
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
@@ -99,7 +100,7 @@ def assert_within_joint_limits(v: np.ndarray, stamps: np.ndarray) -> float:
     limit (the filter integrates over the time since its last command, not the period)."""
     qdd = np.abs(np.diff(v, axis=0)) / np.diff(stamps)[:, None]
     assert np.abs(v).max() <= SPEED_LIMIT * (1 + 1e-9)
-    assert qdd.max() <= ACCEL_LIMIT * (1 + 1e-9), qdd.max()
+    assert qdd.max() <= ACCEL_LIMIT * (1 + STAMP_TOLERANCE), qdd.max()
     return float(qdd.max())
 
 

@@ -29,7 +29,8 @@ from cbf_safety.core.arm_safety_filter import ArmSafetyFilter
 from cbf_safety.core.supervisor import STATUSES, CycleSupervisor, replay_journal
 from cbf_safety.parameters import (experiment_config, filter_config, load_parameter_file,
                                    supervisor_config)
-from fault_helpers import OBSTACLE_TOPIC, clearances, command_arrays, write_pieces
+from fault_helpers import (OBSTACLE_TOPIC, STAMP_TOLERANCE, clearances, command_arrays,
+                           write_pieces)
 from node_harness import CONFIG, NodeProcesses, RosProbe, ros_session
 from test_faults import PIPELINE, Recording
 
@@ -112,7 +113,7 @@ def test_the_node_is_the_supervisor_its_input_log_replays_to_the_same_commands(r
     sent = [d.stamp_s for d in decisions if stamps[0] <= d.stamp_s <= stamps[-1]]
     assert len(sent) == len(stamps)
     rate_q, rate_v = _stamp_rates(run.commands)
-    assert rate_q <= V_MAX * (1 + 1e-9) and rate_v <= A_MAX * (1 + 1e-9)
+    assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
     print(f'\nreplayed {len(decisions)} commands, largest difference {worst:.1e}; '
           f'stamp velocity {rate_q:.3f} rad/s, acceleration {rate_v:.3f} rad/s²')
 
@@ -273,5 +274,5 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
     received, _, _, v = command_arrays(run.commands)
     assert np.sum((received > started) & (received < stopped)) > 150  # commands kept flowing
     rate_q, rate_v = _stamp_rates(run.commands)
-    assert rate_q <= V_MAX * (1 + 1e-9) and rate_v <= A_MAX * (1 + 1e-9)
+    assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
     print(f'\nsecond mocap source: {len(during)} ERROR conflict reports while it published')
