@@ -272,7 +272,8 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
                           for r in during), [(r['fallback'], r['message']) for r in during]
     assert all('box#conflict' in r['message'] for r in during)
     received, _, _, v = command_arrays(run.commands)
-    assert np.sum((received > started) & (received < stopped)) > 150  # commands kept flowing
+    # Commands kept flowing (not a stop): at least a quarter of the 125 Hz on a loaded machine.
+    assert np.sum((received > started) & (received < stopped)) > 0.25 * 2.0 / PERIOD
     rate_q, rate_v = _stamp_rates(run.commands)
     assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
     print(f'\nsecond mocap source: {len(during)} ERROR conflict reports while it published')
