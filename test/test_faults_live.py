@@ -276,4 +276,6 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
     assert np.sum((received > started) & (received < stopped)) > 0.25 * 2.0 / PERIOD
     rate_q, rate_v = _stamp_rates(run.commands)
     assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
-    print(f'\nsecond mocap source: {len(during)} ERROR conflict reports while it published')
+    flowing = int(np.sum((received > started) & (received < stopped)))
+    print(f'\nsecond mocap source: {len(during)} ERROR conflict reports and {flowing} '
+          f'commands in the 2 s it published')
