@@ -12,6 +12,7 @@ import pytest
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter
 from cbf_safety.core.closed_loop import FLANGE_DOWN, ExperimentConfig
 from cbf_safety.core.inverse_kinematics import solve_pose
+from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.obstacle_states import CONFLICT, UNCONFIRMED, ObstacleStates, point_name
 from cbf_safety.core.supervisor import (STATUSES, CycleSupervisor, DecisionSummary,
                                         SupervisorConfig, replay_journal)
@@ -39,8 +40,11 @@ def q0(robot) -> np.ndarray:
 
 
 def _supervisor(robot, q0, journal=None) -> CycleSupervisor:
+    """A supervisor, and (``sup.arm``) the simulated robot its commands reach τ later."""
     safety = ArmSafetyFilter(robot, EXPERIMENT.filter, q0)
-    return CycleSupervisor(safety, SupervisorConfig(delay_s=DELAY), journal)
+    sup = CycleSupervisor(safety, SupervisorConfig(delay_s=DELAY), journal)
+    sup.arm = DelayLineRobot(DELAY, q0, max_rate_hz=2000.0)
+    return sup
 
 
 def _obstacles(stamp: float, names=('box',), positions=FAR) -> ObstacleStates:
@@ -59,14 +63,19 @@ def _feed(sup: CycleSupervisor, t: float, q, v, obstacles: ObstacleStates | None
 
 
 def _run(sup: CycleSupervisor, times, obstacles_at=None):
-    """Cycle at ``times`` with the plan = the chain (an ideal robot, no delay error)."""
+    """Cycle at ``times``: the robot (``sup.arm``) measured, the plan its state at t + τ
+    (the chain: an exact prediction), each command sent to the robot."""
     decisions = []
     for t in times:
         obstacles = obstacles_at(t) if obstacles_at is not None else None
-        q = sup.filter.q.copy()
-        v = sup.filter.v.copy()
-        _feed(sup, t, q, v, obstacles)
-        decisions.append(sup.cycle(t))
+        sup.on_measured(t, sup.arm.state(t)[0])
+        sup.on_plan(t + DELAY, sup.filter.q.copy(), sup.filter.v.copy())
+        sup.on_nominal(t + DELAY, U_TOWARD_END)
+        sup.on_obstacles(obstacles if obstacles is not None else _obstacles(t + DELAY))
+        decision = sup.cycle(t)
+        if decision is not None and decision.command is not None:
+            sup.arm.command(t, decision.command.q, decision.command.v)
+        decisions.append(decision)
     return decisions
 
 
@@ -174,18 +183,17 @@ def test_a_restarted_robot_elsewhere_re_anchors_the_chain_without_a_step(robot, 
             assert decision.status == 'stale' and decision.reason.startswith('joint state')
     assert np.all(sup.filter.v == 0.0)
     q_new = q0 + np.array([0.45, -0.3, 0.2, 0.0, 0.1, -0.4])
-    first = True
-    for i in range(120, 200):
+    sup.arm = DelayLineRobot(DELAY, q_new, max_rate_hz=2000.0)  # restarted, re-homed
+    for i in range(120, 220):
         t = i * PERIOD
-        _feed(sup, t, q_new, np.zeros(robot.n))
-        decision = sup.cycle(t)
+        measured = sup.arm.state(t)[0]
+        decision = _run(sup, [t])[0]
         bound = V_MAX * (PERIOD + DELAY)
-        step = np.abs(decision.command.q - q_new).max()
+        step = np.abs(decision.command.q - measured).max()
         assert step <= bound + 1e-9, (i, step)
-        if first:
+        if i == 120:
             assert decision.reanchored and decision.status == 'optimal'
-            first = False
-        q_new = decision.command.q  # an ideal robot that follows at once
+    assert np.abs(sup.filter.v).max() > 0.1  # and it carries on from there
 
 
 def test_a_chain_that_drifts_from_the_measured_robot_is_re_anchored(robot, q0):
@@ -255,6 +263,7 @@ def test_a_robot_that_holds_still_re_anchors_the_chain_to_it_within_a_few_cycles
     so (it stays at the held position), and the chain restarts there, at rest, as soon as
     the two part by more than q̇_max (t − t_m) + tolerance; then it stays with the robot,
     so the controller's resume rule (a command within a period's motion) can be met."""
+    # The robot measured here is held; the plan (a predictor's) says the same.
     sup = _supervisor(robot, q0)
     _run(sup, PERIOD * np.arange(1, 60))  # moving
     held = sup.filter.q.copy()
@@ -268,7 +277,8 @@ def test_a_robot_that_holds_still_re_anchors_the_chain_to_it_within_a_few_cycles
         decision = sup.cycle(t)
         if decision.reanchored and first is None:
             first = i
-        if first is not None:  # from then on the chain stays with the robot
-            tolerance = sup.config.reanchor_tolerance_rad
-            assert np.abs(decision.command.q - held).max() <= tolerance + V_MAX * PERIOD
+        if first is not None:  # from then on the chain stays near the robot
+            tolerance = sup.config.follow_tolerance_rad
+            assert np.abs(decision.command.q - held).max() <= \
+                tolerance + V_MAX * (DELAY + 2 * PERIOD)
     assert first is not None and first - 60 <= 3

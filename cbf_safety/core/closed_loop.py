@@ -82,12 +82,11 @@ class ExperimentConfig:
         """Return the per-cycle supervisor's configuration.
 
         Without the predictor the filter does not know of the delay: its inputs refer to
-        now (τ = 0 for it), and its plan is the bare measurement.
+        now (τ = 0 for it), while the robot still lags its commands by τ.
         """
         return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
                                 obstacle_timeout_s=self.obstacle_timeout_s,
-                                robot_delay_s=self.delay_s,
-                                plan_is_prediction=self.use_predictor)
+                                robot_delay_s=self.delay_s)
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""

@@ -37,11 +37,13 @@ Section VII-B), in this order:
    (a restarted or re-homed robot, a controller that refused commands), the chain restarts
    at the predicted state, or at the measured one when the prediction itself is that far.
    On a stale cycle (braking) a fresh measurement that far restarts the chain at rest
-   there. With the delay predictor, the chain also restarts at the prediction when the two
-   part by more than ``q̇_max (t − t_m) + tolerance`` (t_m the measurement's stamp): the
-   robot does not follow the commands (a controller in a protective stop holds still, and
-   would refuse a chain that stayed 0.06 rad off for ever). A chain within both bounds is
-   kept, also after the joint state was lost and is back (a robot that did not move):
+   there. The chain also restarts, at rest at the measured position, when the robot does
+   not follow the commands: a measurement at t_m farther than ``follow_tolerance_rad``
+   (5 cm) from the command the supervisor sent at t_m − τ (a controller in a protective
+   stop holds still, and would refuse a chain that stayed 0.06 rad off for ever). This
+   uses the supervisor's own commands, not the delay predictor's state, so a restarted
+   predictor (its history lost) re-anchors nothing. A chain within both rules is kept,
+   also after the joint state was lost and is back (a robot that did not move):
    restarting it at a prediction would step the velocity. So no command ever lies farther
    from the last measured position than the velocity limit allows over one period plus
    the delay (plus the measurement's age).
@@ -60,6 +62,8 @@ makes the cycles jitter (a cycle 1 ms after a late one used to carry a full peri
 from __future__ import annotations
 
 import math
+import bisect
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -98,10 +102,8 @@ class SupervisorConfig:
         robot_delay_s: the robot's own command delay for the bound of rule 5, s; None for
             ``delay_s`` (they differ only in the no-predictor ablation, where the filter's
             inputs refer to now but the robot still lags its commands by τ).
-        plan_is_prediction: the plan is the delay predictor's (q_meas + q_cmd(t_m) −
-            q_cmd(t_m − τ)), so a robot that follows the commands has the chain within
-            q̇_max (t − t_m) of it; False when the plan is the bare measurement (the
-            no-predictor ablation), which lags the chain by the unknown delay.
+        follow_tolerance_rad: a measured position farther than this from the command the
+            supervisor sent τ before it means the robot does not follow the commands, rad.
     """
 
     delay_s: float = 0.1
@@ -111,12 +113,12 @@ class SupervisorConfig:
     max_step_periods: float = 2.0
     reanchor_tolerance_rad: float = 0.02
     robot_delay_s: float | None = None
-    plan_is_prediction: bool = True
+    follow_tolerance_rad: float = 0.05
 
     def __post_init__(self) -> None:
         fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
         fields_nonnegative(self, ('delay_s', 'carry_limit_s', 'max_future_s',
-                                  'reanchor_tolerance_rad'))
+                                  'reanchor_tolerance_rad', 'follow_tolerance_rad'))
         if self.robot_delay_s is not None:
             fields_nonnegative(self, ('robot_delay_s',))
 
@@ -151,6 +153,12 @@ class _Joint:
     v: np.ndarray
 
 
+def _history_length(safety: ArmSafetyFilter, config: SupervisorConfig) -> int:
+    """Commands to keep for the robot-follows check: the delay and a margin, at 4× the rate."""
+    delay = config.delay_s if config.robot_delay_s is None else config.robot_delay_s
+    return int((delay + config.obstacle_timeout_s) / (0.25 * safety.config.period_s)) + 8
+
+
 class CycleSupervisor:
     """The per-cycle decision of the module docstring around one :class:`ArmSafetyFilter`."""
 
@@ -171,6 +179,10 @@ class CycleSupervisor:
         self.command_publishers = 1
         self.started = False
         self.last_stamp = -math.inf
+        # The commands sent, (stamp, q), for the robot-follows check of rule 5.
+        self._sent_t: deque[float] = deque(maxlen=_history_length(safety, config))
+        self._sent_q: deque[np.ndarray] = deque(maxlen=self._sent_t.maxlen)
+        self._checked_s = -math.inf  # stamp of the measurement last checked against them
         self._carry = self._carrier(config)
 
     @staticmethod
@@ -184,6 +196,9 @@ class CycleSupervisor:
         """Apply new timeouts (the state is kept)."""
         self.config = config
         self._carry = self._carrier(config)
+        length = _history_length(self.filter, config)
+        self._sent_t = deque(self._sent_t, maxlen=length)
+        self._sent_q = deque(self._sent_q, maxlen=length)
 
     # -- inputs
 
@@ -274,12 +289,45 @@ class CycleSupervisor:
             reason = (f'{", ".join(conflicting)}: conflicting sources, kept clear of all '
                       f'{len(obstacles.names)} points ({detail})')
             status = 'conflict'
+        self._sent(now_s, command)
         return Decision(now_s, status, reason, command, used, reanchored, dt)
 
     def _brake(self, now_s: float, dt: float, status: str, reason: str,
                obstacles: ObstacleSet, reanchored: bool = False) -> Decision:
         command = self.filter.brake(dt, reason)
+        self._sent(now_s, command)
         return Decision(now_s, status, reason, command, obstacles, reanchored, dt)
+
+    def _sent(self, now_s: float, command: ArmCommand) -> None:
+        self._sent_t.append(now_s)
+        self._sent_q.append(command.q)
+
+    def _reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Restart the chain; the commands sent before say nothing about the new one."""
+        self.filter.reset(q, v)
+        self._sent_t.clear()
+        self._sent_q.clear()
+
+    def _not_following(self) -> bool:
+        """Tell whether the robot does not follow: its newest measurement is off the command.
+
+        Off: farther than ``follow_tolerance_rad`` from the command sent τ before the
+        measurement's stamp; checked once per measurement.
+        """
+        measured = self.measured
+        if measured is None or measured.stamp_s == self._checked_s:
+            return False
+        self._checked_s = measured.stamp_s
+        delay = self.config.robot_delay_s
+        t = measured.stamp_s - (self.config.delay_s if delay is None else delay)
+        stamps = self._sent_t
+        if len(stamps) < 2 or not stamps[0] <= t <= stamps[-1]:
+            return False  # not commanded that long yet (a new chain): nothing to compare
+        k = max(bisect.bisect_left(stamps, t), 1)
+        t0, t1 = stamps[k - 1], stamps[k]
+        q0, q1 = self._sent_q[k - 1], self._sent_q[k]
+        expected = q0 + (q1 - q0) * ((t - t0) / (t1 - t0)) if t1 > t0 else q1
+        return bool(np.any(np.abs(measured.q - expected) > self.config.follow_tolerance_rad))
 
     def _stale(self, target: float) -> str | None:
         """Why the inputs cannot be trusted at t + τ = ``target``, or None."""
@@ -311,27 +359,25 @@ class CycleSupervisor:
         """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
         plan, measured, safety = self.plan, self.measured, self.filter
         assert plan is not None
-        tolerance = self.config.reanchor_tolerance_rad
         reanchor = False
         if measured is not None:
             # The chain now, before this cycle's step of at most q̇_max Δt: the command
             # then lies within the bound with Δt.
             bound = self._bound(now_s, measured.stamp_s, 0.0)
             reanchor = bool(np.any(np.abs(safety.q - measured.q) > bound))
-        if not reanchor and self.config.plan_is_prediction:
+        if not reanchor and self._not_following():
             # A robot that does not follow the commands (a controller in a protective stop
-            # holds still): the prediction, where the commands up to its measurement have
-            # brought the robot, parts from the chain by more than the motion since.
-            since = max(now_s - (plan.stamp_s - self.config.delay_s), 0.0)
-            reanchor = bool(np.any(np.abs(safety.q - plan.q)
-                                   > safety.max_velocity * since + tolerance))
+            # holds still): its measurement is the only truth; start at rest there.
+            assert measured is not None
+            self._reset(measured.q)
+            return True
         if not reanchor:
             return False
         if measured is not None and np.any(
                 np.abs(plan.q - measured.q) > self._bound(now_s, measured.stamp_s, 0.0)):
-            safety.reset(measured.q)  # the prediction is off as well: start at rest there
+            self._reset(measured.q)  # the prediction is off as well: start at rest there
         else:  # the robot's own motion, within the limit (a prediction can overshoot it)
-            safety.reset(plan.q, np.clip(plan.v, -safety.max_velocity, safety.max_velocity))
+            self._reset(plan.q, np.clip(plan.v, -safety.max_velocity, safety.max_velocity))
         return True
 
     def _reanchor_at_rest(self, now_s: float) -> bool:
@@ -340,9 +386,9 @@ class CycleSupervisor:
         if measured is None or now_s - measured.stamp_s > self.config.obstacle_timeout_s:
             return False
         if not np.any(np.abs(self.filter.q - measured.q)
-                      > self._bound(now_s, measured.stamp_s, 0.0)):
+                      > self._bound(now_s, measured.stamp_s, 0.0)) and not self._not_following():
             return False
-        self.filter.reset(measured.q)
+        self._reset(measured.q)
         return True
 
     def _bound(self, now_s: float, measured_s: float, dt: float) -> np.ndarray:
