@@ -10,6 +10,7 @@ subscribes, records and calls the nodes' parameter services.
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import subprocess
@@ -48,9 +49,18 @@ class NodeProcesses(launcher.NodeProcesses):
 
 
 class RosProbe:
-    """The test's rclpy node on the nodes' domain, in a context of its own."""
+    """The test's rclpy node on the nodes' domain, in a context of its own.
+
+    While a probe exists, the test process's automatic garbage collection is off: the probe
+    stamps a message with the time its callback runs, and a full collection of the suite's
+    heap (some 200k objects by the fault tests: 0.1-0.5 s of CPU, 0.4-1.6 s on a loaded
+    2-core machine, measured) holds every callback back, so arrival times would come out
+    late by as much. :meth:`close` turns it back on.
+    """
 
     def __init__(self, domain: int, name: str = 'test_probe') -> None:
+        self._collecting = gc.isenabled()
+        gc.disable()
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         os.environ.pop('ROS_LOCALHOST_ONLY', None)
         self.context = rclpy.Context()
@@ -99,6 +109,8 @@ class RosProbe:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+        if self._collecting:
+            gc.enable()
 
 
 def ros_session(log_folder: Path) -> Iterator[tuple[NodeProcesses, RosProbe]]:

@@ -22,6 +22,9 @@ Quality of service, chosen per data flow:
   receives the URDF once.
 - **Clock** (``/clock`` from ``bag_player``): ``RELIABLE``, keep last 1, as ``ros2 bag play``
   publishes it.
+
+Under Fast DDS the nodes send over UDPv4 only, never shared memory, so that a reader that
+dies does not stall a writer (:func:`udp_transport`).
 """
 
 from __future__ import annotations
@@ -505,6 +508,93 @@ def one_line(err: BaseException) -> str:
 SPIN_WAKE_S = 0.1
 
 
+FASTDDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
+"""The RMW implementations that are Fast DDS (Jazzy's default, used when none is set)."""
+
+LOCALHOST_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>cbf_safety_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="cbf_safety_localhost_udp" is_default_profile="true">
+      <rtps>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <userTransports><transport_id>cbf_safety_loopback</transport_id></userTransports>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+"""Fast DDS participant profile: ``LOCALHOST`` discovery (unicast to 127.0.0.1, no
+multicast, up to 32 participants) over UDPv4 on the loopback interface, no shared memory."""
+
+
+@contextlib.contextmanager
+def udp_transport() -> Iterator[None]:
+    """Keep the node's Fast DDS participant off the shared-memory transport (a context).
+
+    Fast DDS 2.14 (Jazzy) sends to a reader in another process on the same host through
+    shared memory, into a port guarded by a mutex in the shared segment. A reader process
+    killed while it holds that mutex (SIGKILL, a crash) leaves it locked, and a writer
+    sending there waits in ``publish()`` for the 1 s lock timeout Fast DDS builds Boost with
+    (``BOOST_INTERPROCESS_TIMEOUT_WHEN_LOCKING_DURATION_MS``), holding its writer for every
+    other reader too, and again for the next sample. Measured with ``robot_driver_sim``
+    SIGKILLed while commands flow: after 5 of 60 kills the safety filter's
+    ``/joint_command`` publish blocked 1.0 s (once 1.0 s, then 2.0 s more), its main thread
+    in ``SharedMemManager::Port::try_push`` > ``interprocess_mutex::lock`` (py-spy); with
+    UDPv4 only, after none of 80. A 2-node rclpy publisher (1 kHz): 2 of 30 subscriber
+    kills, none over UDP, which costs 0.08 ms a hop (median 0.64 to 0.72 ms at 125 Hz).
+
+    So, before ``rclpy.init`` and until the node (and its participant) exists: under
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (or ``ROS_LOCALHOST_ONLY=1``), for which
+    rmw_fastrtps adds the shared-memory transport itself, the same discovery comes from
+    :data:`LOCALHOST_UDP_PROFILE` (a temporary file, ``FASTRTPS_DEFAULT_PROFILES_FILE``)
+    and the range is set to ``SYSTEM_DEFAULT`` so that rmw_fastrtps takes the profile;
+    otherwise ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``. Nothing changes under another RMW,
+    with a Fast DDS profile file of one's own, with ``FASTDDS_BUILTIN_TRANSPORTS`` already
+    set (``DEFAULT`` brings shared memory back) or with ``ROS_STATIC_PEERS`` (LOCALHOST).
+    """
+    env = os.environ
+    profile: str | None = None
+    if (env.get('RMW_IMPLEMENTATION') or FASTDDS_RMWS[0]) in FASTDDS_RMWS and not any(
+            env.get(name) for name in ('FASTRTPS_DEFAULT_PROFILES_FILE',
+                                       'FASTDDS_DEFAULT_PROFILES_FILE',
+                                       'FASTDDS_BUILTIN_TRANSPORTS')):
+        localhost = (env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST'
+                     or not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+                     and env.get('ROS_LOCALHOST_ONLY') == '1')
+        if not localhost:
+            env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        elif not env.get('ROS_STATIC_PEERS'):
+            with tempfile.NamedTemporaryFile('w', prefix='cbf_safety_fastdds_', suffix='.xml',
+                                             delete=False) as handle:
+                handle.write(LOCALHOST_UDP_PROFILE)
+            profile = handle.name
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
+            env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+            env.pop('ROS_LOCALHOST_ONLY', None)
+    try:
+        yield
+    finally:
+        if profile is not None:  # read when the participant was made
+            with contextlib.suppress(OSError):
+                os.remove(profile)
+
+
 class ShutdownRequest:
     """Notes SIGINT/SIGTERM without interrupting a callback; install before ``rclpy.init``.
 
@@ -558,13 +648,14 @@ def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int
     global COMMAND_LINE
     COMMAND_LINE = list(sys.argv if args is None else args)
     shutdown = ShutdownRequest.install()
-    rclpy.init(args=args)
-    try:
-        node = create_node(node_class, name)
-    except Exception:
-        if not shutdown.requested:
-            raise
-        node = None  # stopped while starting: its context went away under the set-up
+    with udp_transport():
+        rclpy.init(args=args)
+        try:
+            node = create_node(node_class, name)
+        except Exception:
+            if not shutdown.requested:
+                raise
+            node = None  # stopped while starting: its context went away under the set-up
     if shutdown.requested:  # SIGINT/SIGTERM while starting (before rclpy could act on it)
         if node is not None:
             node.destroy_node()
