@@ -203,7 +203,7 @@ def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
     probe.spin_for(1.0)
     q_last = np.array(run.states[-1][1].position)
     rehomed = q_last + np.array([0.4, -0.25, 0.2, 0.0, 0.1, -0.3])
-    restarted = time.monotonic()
+    restarted, restarted_wall = time.monotonic(), time.time()  # the nodes' clock: wall time
     processes.start('robot_driver_sim', 'initial_positions:=[' + ', '.join(
         f'{x:.6f}' for x in rehomed) + ']')
     assert probe.spin_until(lambda: any(
@@ -233,10 +233,17 @@ def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
     reanchored = sum(int(r.get('reanchored', 0)) for r in run.filter_reports())
     assert reanchored >= 1
     assert worst <= 1.0, where
-    # The robot stands where it was re-homed, or moves on from there: no jump back.
-    after = [np.array(m.position) for t, m in run.states if t > restarted]
-    assert after and np.abs(after[0] - rehomed).max() < 1e-6
-    assert max(np.abs(np.diff(np.array(after), axis=0)).max(axis=1)) < V_MAX * 0.05
+    # The robot moves on from where it was re-homed, never jumping back: between any two
+    # reported states (as far apart as discovery lets the probe see them) no joint moved
+    # faster than the limit, and the first is within reach of the re-homed pose.
+    after = [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, np.array(m.position))
+             for t, m in run.states if t > restarted]
+    assert len(after) > 50
+    stamps = np.array([t for t, _ in after])
+    positions = np.array([q for _, q in after])
+    speeds = np.abs(np.diff(positions, axis=0)) / np.diff(stamps)[:, None]
+    assert speeds.max() <= V_MAX * (1 + STAMP_TOLERANCE), speeds.max()
+    assert np.abs(positions[0] - rehomed).max() <= V_MAX * (stamps[0] - restarted_wall) + 1e-6
     print(f'\nrestart re-homed 0.4 rad away: re-anchored {reanchored}x, largest command '
           f'distance to the measured robot {worst:.2f} of its bound')
 
