@@ -761,7 +761,7 @@ def run_bench(quick: bool = False, out: Path | None = None,
             bench process).
 
     Returns:
-        ``{"machine": ..., "rows": [...], "plot": ...}`` as INTERFACES.md describes.
+        ``{"machine": ..., "rows": [...], "plot": ...}`` as docs/INTERFACES.md describes.
     """
     started = time.perf_counter()
     host = machine()

@@ -300,7 +300,7 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
             interface reporting as often as it is commanded.
 
     Returns:
-        The ``live`` row (INTERFACES.md): ``rate_hz``, ``missed_deadlines``,
+        The ``live`` row (docs/INTERFACES.md): ``rate_hz``, ``missed_deadlines``,
         ``latency_p99_ms``, the command period as ``median_us``/``p99_us``/``max_us``, and
         the rest of :func:`live_statistics`.
 

@@ -237,6 +237,31 @@ def default_parameters() -> dict[str, dict[str, Any]]:
     return {node: {s.name: s.default for s in specs_for(node)} for node in NODES}
 
 
+def interface_rows() -> list[str]:
+    """Return docs/INTERFACES.md's parameter rows: node, name, type, range, run-time rule."""
+    def kind(spec: ParameterSpec) -> str:
+        if isinstance(spec.default, list):
+            sample = spec.default[0] if spec.default else 0.0
+            return 'string[]' if isinstance(sample, str) else 'double[]'
+        return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[
+            type(spec.default)]
+
+    def bounds(spec: ParameterSpec) -> str:
+        if spec.low is None and spec.high is None:
+            return ''
+        low = '−∞' if spec.low is None else f'{spec.low:g}'
+        high = '∞' if spec.high is None else f'{spec.high:g}'
+        return f'{"(" if spec.low_exclusive else "["}{low}, {high}]'
+
+    rows = []
+    for node in NODES:
+        for spec in specs_for(node):
+            rule = ('read-only' if spec.read_only else 'only lower' if spec.tighten_only
+                    else 'settable')
+            rows.append(f'| `{node}` | `{spec.name}` | {kind(spec)} | {bounds(spec)} | {rule} |')
+    return rows
+
+
 def load_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Read a ROS 2 parameter file and return node -> name -> value, defaults filled in.
 

@@ -3,7 +3,7 @@
 Runs :func:`cbf_safety.core.closed_loop.run_closed_loop` (the same core classes the nodes
 wrap) and writes ``OUT/result/`` — a rosbag2 MCAP folder with the pipeline's topics, real
 message types, readable by ``ros2 bag``, the ``mcap`` tools and Foxglove — and
-``OUT/summary.json`` with the keys of INTERFACES.md.
+``OUT/summary.json`` with the keys of docs/INTERFACES.md.
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def barrier_colour(h: float) -> tuple[float, float, float, float]:
 
 def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecording,
                      config: ExperimentConfig, obstacle_name: str) -> None:
-    """Write the run as a rosbag2 MCAP folder with the topics of INTERFACES.md."""
+    """Write the run as a rosbag2 MCAP folder with the topics of docs/INTERFACES.md."""
     robot = config.robot()
     radii = np.array([p.radius for p in robot.control_points])
     names = ','.join(log.control_point_names)

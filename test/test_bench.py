@@ -45,7 +45,7 @@ def recorded() -> list[bench.QPInstance]:
 
 
 def test_json_rows_have_the_interface_keys(report, capsys) -> None:
-    """INTERFACES.md: {"machine", "rows"}, each row with its keys; replay has x_realtime."""
+    """docs/INTERFACES.md: {"machine", "rows"}, each row with its keys; replay has x_realtime."""
     assert isinstance(report['machine'], str) and 'cores' in report['machine']
     assert report['rows']
     for row in report['rows']:

@@ -20,7 +20,7 @@ T0 = 1_700_000_000.0  # the bags' clock
 FAR = (-1.5, 0.0, 1.0)
 PARKED = (0.8, 0.0, 0.52)  # on the line, where static_block holds the box
 
-#: summary.json keys of INTERFACES.md.
+#: summary.json keys of docs/INTERFACES.md.
 SUMMARY_KEYS = {'gamma', 'duration_s', 'cycles', 'min_distance_m', 'min_barrier',
                 'collision_samples', 'infeasible_cycles', 'fallback_cycles', 'path_progress',
                 'tracking_rmse_m', 'qp_solve_us', 'filter_step_us'}
@@ -71,7 +71,7 @@ def bag_logs() -> dict:
 
 @pytest.mark.parametrize('name', sorted(SLICES))
 def test_summary_on_a_bag_slice_has_the_contract_keys_and_is_safe(bag_logs, name) -> None:
-    """summary.json of INTERFACES.md: every key, consistent values, valid JSON, no contact."""
+    """summary.json of docs/INTERFACES.md: every key, consistent values, valid JSON, no contact."""
     (stamps, _, _), log = bag_logs[name]
     summary = summarize(log, CONFIG.filter.gamma)
     assert set(summary) == SUMMARY_KEYS

@@ -64,7 +64,7 @@ def test_replay_keeps_the_robot_off_the_box(replayed: Path) -> None:
 
 def test_result_bag_reads_back_with_declared_types_and_counts(replayed: Path,
                                                               static_slice: Path) -> None:
-    """Every topic of INTERFACES.md with its type; one message per cycle where there should be."""
+    """Every topic of docs/INTERFACES.md with its type; one message a cycle where it should be."""
     summary = json.loads((replayed / 'summary.json').read_text())
     cycles = summary['cycles']
     samples = len(read_obstacle_recording(static_slice))
