@@ -30,14 +30,14 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- mcap (the MCAP reader) and daqp have no rosdep key (rosdistro rosdep/*.yaml, checked
+       2026-12): pip install mcap daqp after rosdep; setup.py lists them. -->
   <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-flake8</test_depend>
-  <test_depend>python3-pydocstyle</test_depend>
-  <test_depend>python3-daqp-pip</test_depend>
+  <test_depend>pydocstyle</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>

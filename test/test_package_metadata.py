@@ -7,7 +7,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# pip requirement -> the rosdep keys in package.xml that provide the same thing.
+# pip requirement -> the rosdep keys in package.xml that provide the same thing (every key
+# checked by hand against ros/rosdistro's rosdep/base.yaml, python.yaml and jazzy/distribution.yaml).
 PIP_TO_ROSDEP = {
     'ros-jazzy-rclpy': {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs'},
     'ros-jazzy-common-interfaces': {'diagnostic_msgs', 'geometry_msgs', 'sensor_msgs',
@@ -19,15 +20,15 @@ PIP_TO_ROSDEP = {
     'matplotlib': {'python3-matplotlib'},
     'pyyaml': {'python3-yaml'},
     'tqdm': {'python3-tqdm'},
-    'mcap': {'python3-mcap-pip'},
+    'mcap': set(),  # no rosdep key: pip only (README, Two ways in)
     'rosbags': {'python3-rosbags-pip'},
 }
 TEST_PIP_TO_ROSDEP = {
     'pytest': {'python3-pytest'},
     'hypothesis': {'python3-hypothesis'},
     'flake8': {'python3-flake8'},
-    'pydocstyle': {'python3-pydocstyle'},
-    'daqp': {'python3-daqp-pip'},
+    'pydocstyle': {'pydocstyle'},
+    'daqp': set(),  # no rosdep key: pip only
     'colcon-common-extensions': {'python3-colcon-common-extensions'},
 }
 
