@@ -62,8 +62,28 @@ def bundled_bag(name: str = 'walk_around') -> Path:
                         f'{", ".join(str(c) for c in candidates)})')
 
 
-def _domain() -> int:
-    return 1 + (os.getpid() * 11 + int(time.time())) % 100
+MAX_DOMAIN_ID = 232
+"""Largest ROS_DOMAIN_ID DDS allows (ports 7400 + 250 × id stay below 65535)."""
+
+
+def caller_domain() -> int:
+    """Return the caller's ``ROS_DOMAIN_ID`` (0 when unset): the live run's nodes use it.
+
+    So a second terminal on the same domain (RViz, Foxglove's bridge, ``ros2 topic``) sees
+    the run. Isolation is the caller's business: set ``ROS_DOMAIN_ID`` (the tests do).
+
+    Raises:
+        BadInputError: Not an integer in 0..232.
+    """
+    text = os.environ.get('ROS_DOMAIN_ID', '').strip() or '0'
+    try:
+        domain = int(text)
+    except ValueError:
+        domain = -1
+    if not 0 <= domain <= MAX_DOMAIN_ID:
+        raise BadInputError(f'ROS_DOMAIN_ID must be an integer in 0..{MAX_DOMAIN_ID}, '
+                            f'got {text!r}')
+    return domain
 
 
 class StopSignals:
@@ -146,15 +166,20 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     param_file = out / 'parameters.yaml'
     _write_parameter_file(param_file, {n: values[n] for n in NODES})
 
-    processes = NodeProcesses(_domain(), out / 'logs')
+    domain = caller_domain()
+    processes = NodeProcesses(domain, out / 'logs')
+    print(f'cbf_safety: nodes on ROS_DOMAIN_ID {domain} (localhost discovery); logs in '
+          f'{out / "logs"}/', flush=True)
     with StopSignals() as stop:
         try:
             _run_nodes(processes, param_file, recording.duration_s + 60.0, startup_s, stop)
         finally:
             processes.stop_all()
     if stop.requested:
-        print(f'cbf_safety: interrupted ({stop.requested}); every node stopped, the run so '
-              f'far is in {result}/', file=sys.stderr, flush=True)
+        where = (f'the run so far is in {result}/' if (result / 'metadata.yaml').is_file()
+                 else 'no result bag was written (the recorder had not started)')
+        print(f'cbf_safety: interrupted ({stop.requested}); every node stopped, {where}',
+              file=sys.stderr, flush=True)
         raise KeyboardInterrupt(stop.requested)
     config = experiment_config(values)
     summary = summary_from_result_bag(result, config, recording.topic)

@@ -17,6 +17,7 @@ import pytest
 
 from cbf_safety.cli import main
 from cbf_safety.live import run_live
+from node_harness import private_domain
 from test_replay import BAGS, write_slice
 
 
@@ -25,7 +26,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
     """The same 7 s slice (box coming onto the line and sitting there), live and offline."""
     folder = tmp_path_factory.mktemp('live')
     bag = write_slice(BAGS / 'static_block', folder / 'slice', 5.0, 12.0)
-    live = run_live(bag, folder / 'live', None, 5.0, None, True)
+    with pytest.MonkeyPatch.context() as patch:  # the live run uses the caller's domain
+        patch.setenv('ROS_DOMAIN_ID', str(private_domain()))
+        live = run_live(bag, folder / 'live', None, 5.0, None, True)
     assert main(['replay', str(bag), '--gamma', '5', '--out', str(folder / 'offline')]) == 0
     offline = json.loads((folder / 'offline' / 'summary.json').read_text())
     return live, offline, folder
@@ -70,3 +73,18 @@ def test_the_result_bag_holds_every_played_mocap_sample(runs: tuple[dict, dict, 
 
     played = mocap_count(folder / 'slice')
     assert played > 600 and mocap_count(folder / 'live' / 'result') == played
+
+
+def test_the_live_run_uses_the_callers_domain_and_refuses_a_bad_one(monkeypatch) -> None:
+    """ROS_DOMAIN_ID is the caller's (0 when unset), so another terminal sees the run; a
+    value DDS cannot use is refused with one line, before any node starts."""
+    from cbf_safety.core.errors import BadInputError
+    from cbf_safety.live import caller_domain
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    assert caller_domain() == 0
+    monkeypatch.setenv('ROS_DOMAIN_ID', '42')
+    assert caller_domain() == 42
+    for bad in ('233', '-1', 'seven'):
+        monkeypatch.setenv('ROS_DOMAIN_ID', bad)
+        with pytest.raises(BadInputError, match='ROS_DOMAIN_ID must be an integer in 0..232'):
+            caller_domain()
