@@ -30,3 +30,15 @@ def test_finite_vector_refuses_wrong_size_and_nan(value) -> None:
 def test_finite_vector_returns_floats() -> None:
     out = finite_vector('q0', (0, 1, 2), 3)
     assert out.dtype == float and np.array_equal(out, [0.0, 1.0, 2.0])
+
+
+def test_a_refusal_shows_values_as_a_user_typed_them() -> None:
+    """An array in a refusal reads [0.8, 0.3], never array([0.8, 0.3])."""
+    import numpy as np
+    import pytest
+    from cbf_safety.core.errors import ConfigError
+    from cbf_safety.core.validation import finite_vector
+    with pytest.raises(ConfigError) as refused:
+        finite_vector('line_start', np.array([0.8, 0.3]), 3, 'x, y, z in m')
+    assert str(refused.value) == ('line_start must be 3 finite numbers (x, y, z in m), '
+                                  'got [0.8, 0.3]')

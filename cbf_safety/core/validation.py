@@ -14,11 +14,24 @@ from numpy.typing import ArrayLike
 from cbf_safety.core.errors import ConfigError
 
 
+def shown(value: Any) -> str:
+    """Return a value as a user reads it: numbers with :g, arrays and lists as [a, b, c]."""
+    if isinstance(value, (np.ndarray, list, tuple)):
+        try:
+            items = np.asarray(value, dtype=float).ravel()
+        except (TypeError, ValueError):
+            return repr(value)
+        return '[' + ', '.join(f'{x:g}' for x in items) + ']'
+    if isinstance(value, (float, np.floating)):
+        return f'{float(value):g}'
+    return repr(value)
+
+
 def positive(name: str, value: Any) -> float:
     """Return ``value`` as a float if it is finite and > 0, else raise ConfigError."""
     number = float(value)
     if not math.isfinite(number) or number <= 0.0:
-        raise ConfigError(f'{name} must be a finite number > 0, got {value!r}')
+        raise ConfigError(f'{name} must be a finite number > 0, got {shown(value)}')
     return number
 
 
@@ -26,7 +39,7 @@ def nonnegative(name: str, value: Any) -> float:
     """Return ``value`` as a float if it is finite and >= 0, else raise ConfigError."""
     number = float(value)
     if not math.isfinite(number) or number < 0.0:
-        raise ConfigError(f'{name} must be a finite number >= 0, got {value!r}')
+        raise ConfigError(f'{name} must be a finite number >= 0, got {shown(value)}')
     return number
 
 
@@ -54,5 +67,5 @@ def finite_vector(name: str, value: ArrayLike, size: int, unit: str = '') -> np.
     array = np.asarray(value, dtype=float)
     if array.shape != (size,) or not np.isfinite(array).all():
         what = f' ({unit})' if unit else ''
-        raise ConfigError(f'{name} must be {size} finite numbers{what}, got {value!r}')
+        raise ConfigError(f'{name} must be {size} finite numbers{what}, got {shown(value)}')
     return array
