@@ -208,16 +208,28 @@ def test_task_jacobian_matches_finite_differences_of_pose(robot: RobotModel) -> 
         np.testing.assert_allclose(jac[3:, j], angular, atol=1e-6)
 
 
-def test_snapshot_reuses_its_arrays_and_copies_the_state(robot: RobotModel) -> None:
+def test_snapshot_reused_reuses_its_arrays_and_copies_the_state(robot: RobotModel) -> None:
     q = np.zeros(6)
-    first = robot.snapshot(q, np.ones(6))
+    first = robot.snapshot_reused(q, np.ones(6))
     positions = first.positions
     q[0] = 1.0
     assert first.q[0] == 0.0
-    second = robot.snapshot(q, np.ones(6))
-    assert second.positions is positions
+    second = robot.snapshot_reused(q, np.ones(6))
+    assert second is first and second.positions is positions
     assert second.q[0] == 1.0
     assert second.positions.shape == (len(robot.control_points), 3)
+
+
+def test_snapshot_is_a_copy_of_snapshot_reused(robot: RobotModel) -> None:
+    rng = np.random.default_rng(11)
+    q, v = _random_q(robot, rng), rng.normal(size=6)
+    fresh = robot.snapshot(q, v)
+    shared = robot.snapshot_reused(q, v)
+    for name, value in vars(shared).items():
+        assert getattr(fresh, name) is not value, name
+        np.testing.assert_array_equal(getattr(fresh, name), value, err_msg=name)
+    robot.snapshot_reused(q + 0.1, v)
+    assert not np.allclose(fresh.positions, shared.positions)  # only the reused one moved
 
 
 def test_puma_armature_is_jm_times_gear_squared() -> None:

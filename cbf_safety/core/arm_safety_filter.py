@@ -229,7 +229,7 @@ class ArmSafetyFilter:
         start = time.perf_counter()
         cfg = self.config
         self.set_step(dt_s)
-        snap = self.robot.snapshot(plan_q, plan_v)
+        snap = self.robot.snapshot_reused(plan_q, plan_v)
         # Task term of eq. (18): H = JᵀWJ + λI, g = −JᵀW(u_des − J̇q̇) + λ k_d q̇.
         jac = snap.task_jacobian
         weighted_t = jac.T * self._weights                     # (JᵀW), (n, 6)

@@ -106,9 +106,10 @@ class ControlPoint:
 class KinematicsSnapshot:
     """Kinematic quantities of one control cycle, as computed by :meth:`RobotModel.snapshot`.
 
-    The arrays are owned by the :class:`RobotModel` and overwritten by its next
-    ``snapshot()`` call: copy what must outlive the cycle. All vectors are expressed in the
-    world frame (Pinocchio ``LOCAL_WORLD_ALIGNED``); k is the number of control points.
+    :meth:`RobotModel.snapshot` returns a new snapshot with its own arrays each call;
+    :meth:`RobotModel.snapshot_reused` returns the model's one reused object, overwritten by
+    its next call (the hot path of the filter). All vectors are expressed in the world frame
+    (Pinocchio ``LOCAL_WORLD_ALIGNED``); k is the number of control points.
 
     Attributes:
         q: Joint positions [rad], shape (n,).
@@ -134,6 +135,15 @@ class KinematicsSnapshot:
     task_rotation: np.ndarray | None = None
     task_jacobian: np.ndarray | None = None
     task_jdot_qdot: np.ndarray | None = None
+
+    def copy(self) -> 'KinematicsSnapshot':
+        """Return a snapshot with copies of all arrays (independent of this one)."""
+        def dup(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a.copy()
+        return KinematicsSnapshot(self.q.copy(), self.v.copy(), self.positions.copy(),
+                                  self.jacobians.copy(), self.jdot_qdot.copy(),
+                                  dup(self.task_position), dup(self.task_rotation),
+                                  dup(self.task_jacobian), dup(self.task_jdot_qdot))
 
 
 def bundled_urdf_path(name: str) -> Path:
@@ -161,6 +171,11 @@ def _one_line(exc: BaseException) -> str:
     return text[:200] if text else type(exc).__name__
 
 
+def _is_urdf_text(source: object) -> bool:
+    """Tell URDF XML text (a string whose first non-blank character is '<') from a path."""
+    return isinstance(source, str) and source.lstrip().startswith('<')
+
+
 class RobotModel:
     """Pinocchio model of a fixed-base arm with control points and an optional task frame.
 
@@ -168,9 +183,16 @@ class RobotModel:
     parent frame's placement times the point's offset, so Pinocchio itself computes its
     Jacobian (eq. 10) and classical acceleration ``J_dot q_dot`` (eq. 16).
 
+    Three sources: ``RobotModel(path, ...)`` loads a URDF file;
+    :meth:`from_urdf_string` (or the constructor given a string that starts with '<', as the
+    ROS ``robot_description`` carries it) parses URDF XML text; :meth:`from_model` takes a
+    ready ``pinocchio.Model`` (copied, never modified).
+
     Attributes:
         model: The Pinocchio model (with the control-point frames and armature).
         data: The Pinocchio data filled by :meth:`snapshot` (other methods use their own).
+        urdf_path: The URDF file loaded, or None for URDF text or a Pinocchio model.
+        source: Short name of the source for messages: the file name, or the robot name.
         n: Number of joints (= nq = nv).
         joint_names: Joint names in configuration order.
         position_lower: Lower position limits from the URDF [rad], shape (n,).
@@ -182,6 +204,11 @@ class RobotModel:
 
     def __init__(self, urdf_path: str | Path, control_points: Sequence[ControlPoint] = (),
                  task_frame: str | None = None, armature: np.ndarray | None = None) -> None:
+        if _is_urdf_text(urdf_path):
+            model = self._parse_urdf_text(str(urdf_path))
+            self._setup(model, None, f'URDF text of {model.name!r}', control_points,
+                        task_frame, armature)
+            return
         path = Path(urdf_path)
         if not path.is_file():
             raise ModelLoadError(f'URDF file not found: {path}')
@@ -189,10 +216,79 @@ class RobotModel:
             model = pin.buildModelFromUrdf(str(path))
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
             raise ModelLoadError(f'cannot parse URDF {path}: {_one_line(exc)}') from exc
+        self._setup(model, path, path.name, control_points, task_frame, armature)
+
+    @classmethod
+    def from_urdf_string(cls, urdf_xml: str, control_points: Sequence[ControlPoint] = (),
+                         task_frame: str | None = None, armature: np.ndarray | None = None
+                         ) -> 'RobotModel':
+        """Load the arm from URDF XML text (e.g. the ROS ``robot_description``).
+
+        Args:
+            urdf_xml: The URDF document, parsed by Pinocchio's ``buildModelFromXML``.
+            control_points: Control points to attach (see :class:`ControlPoint`).
+            task_frame: Optional frame whose pose and 6-D Jacobian the snapshot reports.
+            armature: Optional rotor inertia per joint [kg m^2], shape (n,).
+
+        Returns:
+            The loaded model; its ``urdf_path`` is None.
+
+        Raises:
+            ModelLoadError: The text is not a URDF, not a fixed-base arm, or a frame is
+                unknown.
+        """
+        if not isinstance(urdf_xml, str):
+            raise ModelLoadError(f'URDF text must be a string, got {type(urdf_xml).__name__}')
+        model = cls._parse_urdf_text(urdf_xml)
+        robot = cls.__new__(cls)
+        robot._setup(model, None, f'URDF text of {model.name!r}', control_points, task_frame,
+                     armature)
+        return robot
+
+    @classmethod
+    def from_model(cls, model: pin.Model, control_points: Sequence[ControlPoint] = (),
+                   task_frame: str | None = None, armature: np.ndarray | None = None
+                   ) -> 'RobotModel':
+        """Wrap a ready Pinocchio model (copied: the given one is not modified).
+
+        Args:
+            model: A fixed-base ``pinocchio.Model`` (nq = nv > 0). Gravity is set to
+                9.81 m/s^2 along -z, as for a URDF.
+            control_points: Control points to attach (see :class:`ControlPoint`).
+            task_frame: Optional frame whose pose and 6-D Jacobian the snapshot reports.
+            armature: Optional rotor inertia per joint [kg m^2], shape (n,); None keeps the
+                model's own.
+
+        Returns:
+            The wrapped model; its ``urdf_path`` is None.
+
+        Raises:
+            ModelLoadError: Not a Pinocchio model, not a fixed-base arm, or an unknown frame.
+        """
+        if not isinstance(model, pin.Model):
+            raise ModelLoadError(f'expected a pinocchio.Model, got {type(model).__name__}')
+        own = pin.Model(model)
+        robot = cls.__new__(cls)
+        robot._setup(own, None, f'pinocchio model {own.name!r}', control_points, task_frame,
+                     armature)
+        return robot
+
+    @staticmethod
+    def _parse_urdf_text(urdf_xml: str) -> pin.Model:
+        try:
+            return pin.buildModelFromXML(urdf_xml)
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
+            raise ModelLoadError(f'cannot parse URDF text: {_one_line(exc)}') from exc
+
+    def _setup(self, model: pin.Model, path: Path | None, source: str,
+               control_points: Sequence[ControlPoint], task_frame: str | None,
+               armature: np.ndarray | None) -> None:
+        """Check the model, add the control-point frames and allocate the snapshot."""
         if model.nq != model.nv or model.nv == 0:
-            raise ModelLoadError(f'URDF {path} must describe a fixed-base arm of revolute or '
+            raise ModelLoadError(f'{source} must describe a fixed-base arm of revolute or '
                                  f'prismatic joints (nq={model.nq}, nv={model.nv})')
         self.urdf_path = path
+        self.source = source
         self.n = int(model.nv)
         self.joint_names = [str(name) for name in list(model.names)[1:]]
         self.position_lower = np.array(model.lowerPositionLimit, dtype=float)
@@ -217,7 +313,7 @@ class RobotModel:
             if point.name in seen:
                 raise ConfigError(f'control point name {point.name!r} is used twice')
             seen.add(point.name)
-            parent_id = self._existing_frame(model, point.frame, path, urdf_frames,
+            parent_id = self._existing_frame(model, point.frame, source, urdf_frames,
                                              f'control point {point.name!r}')
             parent = model.frames[parent_id]
             placement = parent.placement * pin.SE3(np.eye(3), np.asarray(point.offset))
@@ -228,7 +324,7 @@ class RobotModel:
         self.task_frame = task_frame
         self._task_id: int | None = None
         if task_frame is not None:
-            self._task_id = self._existing_frame(model, task_frame, path, urdf_frames,
+            self._task_id = self._existing_frame(model, task_frame, source, urdf_frames,
                                                  'task frame')
 
         self.model = model
@@ -249,12 +345,12 @@ class RobotModel:
         self._snapshot_key = b''
 
     @staticmethod
-    def _existing_frame(model: pin.Model, name: str, path: Path, urdf_frames: list[str],
+    def _existing_frame(model: pin.Model, name: str, source: str, urdf_frames: list[str],
                         what: str) -> int:
         if not isinstance(name, str) or not model.existFrame(name):
             body = [f for f in urdf_frames if f != 'universe']
             known = ', '.join(body[:8]) + (', ...' if len(body) > 8 else '')
-            raise ModelLoadError(f'{what} names unknown frame {name!r} in {path.name}; '
+            raise ModelLoadError(f'{what} names unknown frame {name!r} in {source}; '
                                  f'known frames include: {known}')
         return int(model.getFrameId(name))
 
@@ -286,6 +382,24 @@ class RobotModel:
         return arr
 
     def snapshot(self, q: np.ndarray, v: np.ndarray) -> KinematicsSnapshot:
+        """Return a new, independent :class:`KinematicsSnapshot` at (q, v).
+
+        The numbers of :meth:`snapshot_reused`, copied (about 2 us more): a snapshot kept by
+        the caller is never changed by a later call.
+
+        Args:
+            q: Joint positions [rad], shape (n,).
+            v: Joint velocities [rad/s], shape (n,).
+
+        Returns:
+            A snapshot with its own arrays.
+
+        Raises:
+            BadInputError: ``q`` or ``v`` has the wrong shape or is not finite.
+        """
+        return self.snapshot_reused(q, v).copy()
+
+    def snapshot_reused(self, q: np.ndarray, v: np.ndarray) -> KinematicsSnapshot:
         """Compute control-point positions, Jacobians and ``J_dot q_dot`` for one cycle.
 
         One ``forwardKinematics(q, v, 0)``, ``computeJointJacobians`` and
@@ -298,7 +412,9 @@ class RobotModel:
             v: Joint velocities [rad/s], shape (n,).
 
         Returns:
-            The model's snapshot object; its arrays are overwritten by the next call.
+            The model's one reused snapshot object: its arrays are overwritten by the next
+            ``snapshot_reused`` (or ``snapshot``) call with another state. For the hot path
+            (the filter step); use :meth:`snapshot` to keep the result.
 
         Raises:
             BadInputError: ``q`` or ``v`` has the wrong shape or is not finite.
@@ -338,7 +454,7 @@ class RobotModel:
         """Return the control points' and the task frame's world positions [m] at ``q``.
 
         Forward kinematics of positions only (no Jacobians): for reporting, e.g. the
-        distance of the measured arm to an obstacle. Does not touch :meth:`snapshot`'s data.
+        distance of the measured arm to an obstacle. Does not touch :meth:`snapshot_reused`'s data.
 
         Args:
             q: Joint positions [rad], shape (n,).
@@ -377,7 +493,7 @@ class RobotModel:
         if frame in names and not self.model.existFrame(frame):
             fid = self._cp_frame_ids[names.index(frame)]
         else:
-            fid = self._existing_frame(self.model, frame, self.urdf_path,
+            fid = self._existing_frame(self.model, frame, self.source,
                                        [str(f.name) for f in self.model.frames], 'frame')
         pin.forwardKinematics(self.model, self._aux_data, q)
         return pin.updateFramePlacement(self.model, self._aux_data, fid).translation.copy()
