@@ -27,15 +27,12 @@ from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_nonnegative
 from cbf_safety.core.inverse_kinematics import solve_pose
-from cbf_safety.core.nominal_task import LineTask, LineTaskConfig
+from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
 from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.simulated_robot import DelayLineRobot
-
-#: Flange pointing down (tool z along −z of the world), tool x along +x of the world.
-FLANGE_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 
 #: Control points covering the CR-15iA-like arm's links: (name, frame, radius m).
 DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10),
@@ -271,7 +268,7 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 q_plan, v_plan = q_meas, v_meas
             plan_stamp = t + lookahead
             supervisor.on_plan(plan_stamp, q_plan, v_plan)
-            snap = robot.snapshot(q_plan, v_plan)
+            snap = robot.snapshot_reused(q_plan, v_plan)
             twist = snap.task_jacobian @ v_plan
             u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],
                                 twist[3:])

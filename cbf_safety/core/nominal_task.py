@@ -28,6 +28,10 @@ from numpy.typing import ArrayLike
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_positive, finite_vector
 
+#: The task's orientation: flange pointing down (tool z along −z of the world), tool x along
+#: +x of the world.
+FLANGE_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+
 
 @dataclass(frozen=True)
 class LineTaskConfig:
