@@ -41,6 +41,7 @@ from rosgraph_msgs.msg import Clock
 
 from cbf_safety.bag_io import list_topics
 from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CLOCK_QOS, EXIT_BAD_INPUT, LATCHED_QOS, CbfNode,
                                      NodeParameters, message_class, ns_to_stamp, one_line,
                                      spin_node)
@@ -112,7 +113,7 @@ class BagPlayerNode(CbfNode):
         self.topics: dict[str, _Topic] = {}
         self.connections = []
         for conn in self.reader.connections:
-            if conn.topic in self.topics or (self.publish_clock and conn.topic == '/clock'):
+            if conn.topic in self.topics or (self.publish_clock and conn.topic == topics.CLOCK):
                 continue
             cls = message_class(conn.msgtype)
             if cls is None:
@@ -132,7 +133,7 @@ class BagPlayerNode(CbfNode):
         if not self.topics:
             raise BadInputError(f'bag {bag} has no topic that can be played')
         self._check_messages(bag)
-        self.clock_pub = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
+        self.clock_pub = (self.create_publisher(Clock, topics.CLOCK, CLOCK_QOS)
                           if self.publish_clock else None)
         self.played = 0
         self.failure = ''
@@ -235,7 +236,7 @@ class BagPlayerNode(CbfNode):
         publishers = {name: (t.publisher, self.min_subscribers)
                       for name, t in self.topics.items()}
         if self.clock_pub is not None:
-            publishers['/clock'] = (self.clock_pub, 1)
+            publishers[topics.CLOCK] = (self.clock_pub, 1)
         start = time.monotonic()
         # Per subscriber: the recorder's comes after discovering the player (measured 2.6 s).
         wait_s = SUBSCRIBER_WAIT_S * self.min_subscribers

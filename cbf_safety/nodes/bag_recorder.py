@@ -1,7 +1,7 @@
 """``bag_recorder``: records topics into a rosbag2 MCAP folder, byte for byte.
 
 Every topic of ``topics`` (all discovered topics when the list is empty), and always
-``/robot_description``, is subscribed as soon as a publisher of it is discovered (checked
+``robot_description``, is subscribed as soon as a publisher of it is discovered (checked
 every 0.2 s with ``get_topic_names_and_types``), with a raw subscription: the CDR bytes are
 written untouched by :meth:`ResultBagWriter.write_raw`, at the node-clock time they arrived.
 The subscription's QoS follows the publishers': best effort if any publisher is, transient
@@ -12,6 +12,11 @@ empty, and is flushed and closed when the node ends (SIGINT or SIGTERM): every m
 recorder received is in the bag. Complete chunks also reach the disk every second, so a
 recorder killed outright (SIGKILL) loses at most the last second: ``cbf_safety bag-repair``
 makes the rest a readable bag again.
+
+Names resolve as the nodes' own topics do: an absolute name is used as given, a relative one
+(and ``robot_description``) is in the recorder's namespace, so in the root namespace
+``robot_description`` is ``/robot_description``, and a recorder started with
+``-r __ns:=/arm1`` records ``/arm1/robot_description``.
 """
 
 from __future__ import annotations
@@ -24,13 +29,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.errors import BadInputError
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CbfNode, NodeParameters, message_class, one_line, spin_node)
 
 NODE = 'bag_recorder'
 DISCOVERY_PERIOD_S = 0.2
 FLUSH_PERIOD_S = 1.0
 """Complete chunks reach the disk this often (what a SIGKILL can lose)."""
-ALWAYS_RECORDED = ('/robot_description',)
+ALWAYS_RECORDED = (topics.ROBOT_DESCRIPTION,)
+"""Relative: the recorder's namespace's (``/robot_description`` in the root namespace)."""
 NOT_RECORDED_BY_DEFAULT = ('/rosout', '/parameter_events')
 """Left out when ``topics`` is empty (record everything), as ``ros2 bag record -a`` does."""
 QUEUE_DEPTH = 1000
@@ -60,7 +67,7 @@ class BagRecorderNode(CbfNode):
         output = str(self.params['output']) or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
         wanted = [t for t in self.params['topics'] if t]
         self.record_all = not wanted
-        self.wanted = set(wanted) | set(ALWAYS_RECORDED)
+        self.wanted = {self._resolved(t) for t in [*wanted, *ALWAYS_RECORDED]}
         self.writer = ResultBagWriter(output)
         self.received: Counter[str] = Counter()
         self.written: Counter[str] = Counter()
@@ -71,6 +78,17 @@ class BagRecorderNode(CbfNode):
         self._discover()
         what = 'all topics' if self.record_all else ', '.join(sorted(self.wanted))
         self.get_logger().info(f'recording {what} to {self.writer.folder}')
+
+    def _resolved(self, topic: str) -> str:
+        """Resolve as the nodes' own topics are (discovery reports fully qualified names).
+
+        An absolute name stays as given, a relative one is in the recorder's namespace; a
+        name rclpy cannot resolve is kept as it is (it matches nothing, as before).
+        """
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:  # rclpy raises its own types for invalid names
+            return topic
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():

@@ -476,6 +476,16 @@ def obstacle_states(msg: MultiDOFJointTrajectory) -> ObstacleStates:
                           velocities, accelerations)
 
 
+def status_name(node: Node, name: str) -> str:
+    """Return the /diagnostics status name of a node: ``name``, or ``arm1/name`` in /arm1.
+
+    /diagnostics stays one absolute topic for all arms, so a namespaced node's status says
+    whose it is; in the root namespace it is ``name`` as always.
+    """
+    namespace = node.get_namespace().strip('/')
+    return f'{namespace}/{name}' if namespace else name
+
+
 def diagnostic_status(name: str, level: bytes, message: str,
                       values: dict[str, Any]) -> DiagnosticStatus:
     """Build a DiagnosticStatus with key-values (floats printed with 6 significant digits)."""

@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig, pipeline_config
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CbfNode, NodeParameters, ObstacleStates, STATE_QOS,
                                      joint_arrays_or_warn, joint_state_msg, load_robot, now_s,
                                      obstacle_state_msg, obstacle_states, spin_node, stamp_to_s)
@@ -44,13 +45,17 @@ class DelayPredictorNode(CbfNode):
         # Robot prediction (holds the command history) and obstacle extrapolation.
         self.predictor = DelayPredictor(self._config(), robot.n, max_rate_hz=2000.0)
         self.obstacle_predictor = DelayPredictor(self._config(), 1)
-        self.joints_pub = self.create_publisher(JointState, '/predicted/joint_states', STATE_QOS)
+        self.joints_pub = self.create_publisher(JointState, topics.PREDICTED_JOINT_STATES,
+                                                STATE_QOS)
         self.obstacle_pub = self.create_publisher(MultiDOFJointTrajectory,
-                                                  '/predicted/obstacle_state', STATE_QOS)
-        self.create_subscription(JointState, '/joint_states', self._on_joint_states, STATE_QOS)
-        self.create_subscription(JointState, '/joint_command', self._on_command, STATE_QOS)
-        self.create_subscription(MultiDOFJointTrajectory, '/obstacle/state', self._on_obstacle,
-                                 STATE_QOS)
+                                                  topics.PREDICTED_OBSTACLE_STATE, STATE_QOS)
+        self.states_sub = self.create_subscription(JointState, topics.JOINT_STATES,
+                                                   self._on_joint_states, STATE_QOS)
+        self.command_sub = self.create_subscription(JointState, topics.JOINT_COMMAND,
+                                                    self._on_command, STATE_QOS)
+        self.obstacle_sub = self.create_subscription(MultiDOFJointTrajectory,
+                                                     topics.OBSTACLE_STATE, self._on_obstacle,
+                                                     STATE_QOS)
         self.get_logger().info(f'predicting {self.delay:g} s ahead')
 
     def _config(self) -> DelayPredictorConfig:
@@ -62,7 +67,8 @@ class DelayPredictorNode(CbfNode):
         self.obstacle_predictor = DelayPredictor(self._config(), 1)
 
     def _on_command(self, msg: JointState) -> None:
-        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_command')
+        joints = joint_arrays_or_warn(self, msg, self.joint_names,
+                                      self.command_sub.topic_name)
         if joints is None:
             return
         q, v = joints
@@ -72,13 +78,15 @@ class DelayPredictorNode(CbfNode):
         except ValueError:
             # A stamp that does not advance: the command source restarted (or sim time
             # jumped back). The old history says nothing about the new stream.
-            self.get_logger().warn('/joint_command stamps went backwards; history restarted',
+            self.get_logger().warn(f'{self.command_sub.topic_name} stamps went backwards; '
+                                   'history restarted',
                                    throttle_duration_sec=5.0)
             self.predictor.reset()
             self.predictor.record_command(stamp, q, v)
 
     def _on_joint_states(self, msg: JointState) -> None:
-        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_states')
+        joints = joint_arrays_or_warn(self, msg, self.joint_names,
+                                      self.states_sub.topic_name)
         if joints is None:
             return
         q, v = joints
@@ -91,7 +99,8 @@ class DelayPredictorNode(CbfNode):
         try:
             states = obstacle_states(msg)
         except ValueError as err:
-            self.get_logger().warn(f'/obstacle/state ignored: {err}', throttle_duration_sec=5.0)
+            self.get_logger().warn(f'{self.obstacle_sub.topic_name} ignored: {err}',
+                                   throttle_duration_sec=5.0)
             return
         target = now_s(self) + self.delay
         if not math.isfinite(target):

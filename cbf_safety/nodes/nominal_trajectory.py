@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 
 from cbf_safety.core.closed_loop import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CbfNode, NodeParameters, STATE_QOS, WORLD_FRAME,
                                      joint_arrays_or_warn, load_robot, spin_node, stamp_to_s,
                                      validated)
@@ -38,9 +39,9 @@ class NominalTrajectoryNode(CbfNode):
         self.robot = load_robot(self.params['robot_description'],
                                 task_frame=self.params['task_frame'])
         self.task = LineTask(task_config(self.params.values), FLANGE_DOWN)
-        self.accel_pub = self.create_publisher(AccelStamped, '/nominal/accel', STATE_QOS)
-        self.create_subscription(JointState, '/predicted/joint_states', self._on_state,
-                                 STATE_QOS)
+        self.accel_pub = self.create_publisher(AccelStamped, topics.NOMINAL_ACCEL, STATE_QOS)
+        self.state_sub = self.create_subscription(JointState, topics.PREDICTED_JOINT_STATES,
+                                                  self._on_state, STATE_QOS)
         cfg = self.task.config
         self.get_logger().info(
             f'line {np.round(cfg.line_start, 3).tolist()} -> '
@@ -57,7 +58,7 @@ class NominalTrajectoryNode(CbfNode):
 
     def _on_state(self, msg: JointState) -> None:
         joints = joint_arrays_or_warn(self, msg, self.robot.joint_names,
-                                      '/predicted/joint_states')
+                                      self.state_sub.topic_name)
         if joints is None:
             return
         q, v = joints

@@ -37,9 +37,10 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.obstacle_states import UNCONFIRMED, point_status
 from cbf_safety.core.obstacle_tracker import ObstacleTracker
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CbfNode, MOCAP_QOS, NodeParameters, STATE_QOS,
                                      WORLD_FRAME, diagnostic_status, now_s, obstacle_state_msg,
-                                     spin_node, stamp_to_s, validated)
+                                     spin_node, stamp_to_s, status_name, validated)
 from cbf_safety.parameters import tracker_config
 
 NODE = 'obstacle_tracker'
@@ -64,13 +65,13 @@ class ObstacleTrackerNode(CbfNode):
         super().__init__(NODE)
         self.params = NodeParameters(self, NODE)
         self.params.validator = validated(tracker_config)
-        topics = [t for t in self.params['input_topics'] if t]
-        if not topics:
+        inputs = [t for t in self.params['input_topics'] if t]
+        if not inputs:
             raise ConfigError('input_topics is empty: name at least one TransformStamped topic')
-        if len(set(topics)) != len(topics):
-            raise ConfigError(f'input_topics lists a topic twice: {topics}')
-        self.names = obstacle_names(topics)
-        self.topics = dict(zip(self.names, topics))
+        if len(set(inputs)) != len(inputs):
+            raise ConfigError(f'input_topics lists a topic twice: {inputs}')
+        self.names = obstacle_names(inputs)
+        self.topics = dict(zip(self.names, inputs))
         self.tracker = ObstacleTracker(tracker_config(self.params.values), self.names)
         self.params.on_change(self._apply)
         self.wrong_frame = 0
@@ -81,15 +82,19 @@ class ObstacleTrackerNode(CbfNode):
         self._publisher_nodes = {name: '' for name in self.names}
         # Conflict messages since the last diagnostics (a dict as an ordered set).
         self._conflicted: dict[str, None] = {}
-        self.state_pub = self.create_publisher(MultiDOFJointTrajectory, '/obstacle/state',
+        self.state_pub = self.create_publisher(MultiDOFJointTrajectory, topics.OBSTACLE_STATE,
                                                STATE_QOS)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      STATE_QOS)
-        for topic, name in zip(topics, self.names):
-            self.create_subscription(TransformStamped, topic, partial(self._on_sample, name),
-                                     MOCAP_QOS)
+        for topic, name in zip(inputs, self.names):
+            subscription = self.create_subscription(
+                TransformStamped, topic, partial(self._on_sample, name), MOCAP_QOS)
+            # Resolved (an absolute name as given; a relative one in the node's namespace;
+            # remaps applied): the name whose publishers are counted.
+            self.topics[name] = subscription.topic_name
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
-        self.get_logger().info(f'tracking {", ".join(self.names)} from {", ".join(topics)}')
+        self.get_logger().info(f'tracking {", ".join(self.names)} '
+                               f'from {", ".join(self.topics.values())}')
 
     def _apply(self, values: dict[str, Any], _changed: set[str]) -> None:
         self.tracker.config = tracker_config(values)
@@ -197,7 +202,7 @@ class ObstacleTrackerNode(CbfNode):
             f'tracking {len(self.names)} obstacle(s)'
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(NODE, level, message, values)]
+        array.status = [diagnostic_status(status_name(self, NODE), level, message, values)]
         self.diagnostics_pub.publish(array)
 
 

@@ -61,10 +61,11 @@ from std_msgs.msg import String
 
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (CbfNode, LATCHED_QOS, NodeParameters, STATE_QOS,
                                      diagnostic_status, joint_arrays_or_warn, joint_state_msg,
                                      load_robot, now_s, spin_node, stamp_to_ns, stamp_to_s,
-                                     urdf_text)
+                                     status_name, urdf_text)
 
 NODE = 'robot_driver_sim'
 MAX_COMMAND_RATE_HZ = 2000.0
@@ -165,19 +166,20 @@ class RobotDriverSimNode(CbfNode):
         self.last_stamp = -math.inf  # of the last accepted command
         self.last_q = q0.copy()  # last reported position
         self.quiet_since: float | None = now_s(self)  # at most one publisher seen since
-        self.state_pub = self.create_publisher(JointState, '/joint_states', STATE_QOS)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATES, STATE_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      STATE_QOS)
-        self.description_pub = self.create_publisher(String, '/robot_description', LATCHED_QOS)
+        self.description_pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION,
+                                                     LATCHED_QOS)
         self.description_pub.publish(String(data=urdf_text(self.params['robot_description'])))
-        self.command_sub = self.create_subscription(JointState, '/joint_command',
+        self.command_sub = self.create_subscription(JointState, topics.JOINT_COMMAND,
                                                     self._on_command, STATE_QOS)
         self.command_topic = self.command_sub.topic_name
         self.create_timer(self.period, self._publish_state)
         self.create_timer(CHECK_PERIOD_S, self._on_check)
         self.get_logger().info(f'{robot.n} joints, delay {self.robot.delay_s:g} s, '
-                               f'/joint_states at {self.params["rate"]:g} Hz, commands '
-                               f'checked against the URDF velocity limits')
+                               f'{self.state_pub.topic_name} at {self.params["rate"]:g} Hz, '
+                               'commands checked against the URDF velocity limits')
 
     # ------------------------------------------------------------------ commands
 
@@ -321,7 +323,7 @@ class RobotDriverSimNode(CbfNode):
             level, message = DiagnosticStatus.OK, 'waiting for commands'
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(NODE, level, message, values)]
+        array.status = [diagnostic_status(status_name(self, NODE), level, message, values)]
         self.diagnostics_pub.publish(array)
 
 

@@ -67,10 +67,11 @@ from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.supervisor import (STATUS_LEVELS, STATUSES, CycleSupervisor,
                                         DecisionSummary)
+from cbf_safety.nodes import topics
 from cbf_safety.nodes.common import (STATE_QOS, WORLD_FRAME, CbfNode, NodeParameters,
                                      diagnostic_status, joint_arrays_or_warn, joint_state_msg,
                                      load_robot, now_s, obstacle_states, one_line, s_to_stamp,
-                                     spin_node, stamp_to_s)
+                                     spin_node, stamp_to_s, status_name)
 from cbf_safety.parameters import filter_config, supervisor_config
 
 NODE = 'safety_filter'
@@ -150,27 +151,29 @@ class SafetyFilterNode(CbfNode):
         self._report = DecisionSummary()
         self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
 
-        self.command_pub = self.create_publisher(JointState, '/joint_command', STATE_QOS)
-        self.barrier_pub = self.create_publisher(Float64MultiArray, '/safety_filter/barrier',
+        self.command_pub = self.create_publisher(JointState, topics.JOINT_COMMAND, STATE_QOS)
+        self.barrier_pub = self.create_publisher(Float64MultiArray, topics.BARRIER,
                                                  STATE_QOS)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      STATE_QOS)
-        self.markers_pub = self.create_publisher(MarkerArray, '/safety_filter/markers',
+        self.markers_pub = self.create_publisher(MarkerArray, topics.MARKERS,
                                                  STATE_QOS)
-        self.timing_pub = self.create_publisher(TimeReference, '/safety_filter/timing',
+        self.timing_pub = self.create_publisher(TimeReference, topics.TIMING,
                                                 STATE_QOS)
         # Stamps of the tracker's estimates, to find the sample behind each prediction.
         self._estimates: deque[tuple[TimeMsg, MotionKey]] = deque(maxlen=SOURCE_HISTORY)
         self._prediction_key: MotionKey | None = None  # its sample not found yet
         self.obstacle_sample: TimeMsg | None = None  # stamp of the sample behind obstacles
-        self.create_subscription(MultiDOFJointTrajectory, '/obstacle/state', self._on_estimate,
+        self.create_subscription(MultiDOFJointTrajectory, topics.OBSTACLE_STATE, self._on_estimate,
                                  STATE_QOS)
-        self.create_subscription(JointState, '/predicted/joint_states', self._on_plan,
-                                 STATE_QOS)
-        self.create_subscription(JointState, '/joint_states', self._on_measured, STATE_QOS)
-        self.create_subscription(MultiDOFJointTrajectory, '/predicted/obstacle_state',
-                                 self._on_obstacles, STATE_QOS)
-        self.create_subscription(AccelStamped, '/nominal/accel', self._on_nominal, STATE_QOS)
+        self.plan_sub = self.create_subscription(JointState, topics.PREDICTED_JOINT_STATES,
+                                                 self._on_plan, STATE_QOS)
+        self.measured_sub = self.create_subscription(JointState, topics.JOINT_STATES,
+                                                     self._on_measured, STATE_QOS)
+        self.obstacles_sub = self.create_subscription(MultiDOFJointTrajectory,
+                                                      topics.PREDICTED_OBSTACLE_STATE,
+                                                      self._on_obstacles, STATE_QOS)
+        self.create_subscription(AccelStamped, topics.NOMINAL_ACCEL, self._on_nominal, STATE_QOS)
         self.create_timer(self.period, self._cycle)
         self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
         self.get_logger().info(
@@ -222,7 +225,7 @@ class SafetyFilterNode(CbfNode):
     # -- inputs
 
     def _on_plan(self, msg: JointState) -> None:
-        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/predicted/joint_states')
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, self.plan_sub.topic_name)
         if joints is None:
             return
         started = self.supervisor.started
@@ -231,7 +234,8 @@ class SafetyFilterNode(CbfNode):
             self.get_logger().info('command chain started at the first predicted joint state')
 
     def _on_measured(self, msg: JointState) -> None:
-        joints = joint_arrays_or_warn(self, msg, self.joint_names, '/joint_states')
+        joints = joint_arrays_or_warn(self, msg, self.joint_names,
+                                      self.measured_sub.topic_name)
         if joints is not None:
             self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
 
@@ -239,7 +243,7 @@ class SafetyFilterNode(CbfNode):
         try:
             states = obstacle_states(msg)
         except ValueError as err:
-            self.get_logger().warn(f'/predicted/obstacle_state ignored: {err}',
+            self.get_logger().warn(f'{self.obstacles_sub.topic_name} ignored: {err}',
                                    throttle_duration_sec=5.0)
             return
         self.supervisor.on_obstacles(states)
@@ -272,13 +276,14 @@ class SafetyFilterNode(CbfNode):
             self.supervisor.on_nominal(stamp_to_s(msg.header.stamp), u)
 
     def _count_publishers(self) -> None:
-        count = self.count_publishers('/joint_command')
+        topic = self.command_pub.topic_name  # resolved: namespace and remaps
+        count = self.count_publishers(topic)
         if count != self.command_publishers:
             if count > 1:
-                self.get_logger().error(f'{count} publishers on /joint_command: braking '
+                self.get_logger().error(f'{count} publishers on {topic}: braking '
                                         'until this node is the only one')
             elif self.command_publishers > 1:
-                self.get_logger().info('this node is the only publisher on /joint_command '
+                self.get_logger().info(f'this node is the only publisher on {topic} '
                                        'again')
             self.command_publishers = count
         self.supervisor.on_command_publishers(count)
@@ -299,7 +304,7 @@ class SafetyFilterNode(CbfNode):
         self._report.add(decision)
         command = decision.command
         if command is None:
-            self.get_logger().info('waiting for /predicted/joint_states',
+            self.get_logger().info(f'waiting for {self.plan_sub.topic_name}',
                                    throttle_duration_sec=5.0)
             self._maybe_report(now)
             return
@@ -364,8 +369,8 @@ class SafetyFilterNode(CbfNode):
         message = report.worst + (f': {report.message}' if report.message else '')
         array = DiagnosticArray()
         array.header.stamp = s_to_stamp(now)
-        array.status = [diagnostic_status(NODE, _LEVELS[STATUS_LEVELS[report.worst]], message,
-                                          values)]
+        array.status = [diagnostic_status(status_name(self, NODE),
+                                          _LEVELS[STATUS_LEVELS[report.worst]], message, values)]
         self.diagnostics_pub.publish(array)
         plan = self.supervisor.plan
         if command is not None and plan is not None:
