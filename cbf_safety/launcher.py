@@ -4,6 +4,10 @@ Each node runs as its console script (``<prefix>/bin/<node> --ros-args ...``) in
 process group and session, with DDS discovery limited to this machine and a chosen
 ``ROS_DOMAIN_ID``. :meth:`NodeProcesses.stop_all` sends SIGINT to every group, waits, and
 SIGKILLs whatever is left, so no process outlives the run (use it in a ``finally``).
+
+``start(node, ..., namespace='/arm1')`` runs a node in a namespace (``-r __ns:=/arm1``): its
+pipeline topics move under ``/arm1`` (see :mod:`cbf_safety.nodes.topics`), so two arms run on
+one domain; it is known here by its fully qualified name, ``'/arm1/safety_filter'``.
 """
 
 from __future__ import annotations
@@ -14,6 +18,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
+import yaml
 
 BIN = Path(sys.prefix) / 'bin'
 
@@ -29,6 +36,30 @@ def ros_environment(domain: int) -> dict[str, str]:
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes)
     env.pop('ROS_LOCALHOST_ONLY', None)
     return env
+
+
+def process_key(node: str, namespace: str = '') -> str:
+    """Return how :class:`NodeProcesses` names a node: ``node``, or ``/arm1/node``."""
+    namespace = namespace.strip('/')
+    return f'/{namespace}/{node}' if namespace else node
+
+
+def namespaced_parameters(params_file: Path, node: str, namespace: str) -> dict[str, Any]:
+    """Return a parameter file for ``node`` in ``namespace``: what the plain node gets.
+
+    rcl matches a file's node section against the fully qualified name, so the section
+    ``safety_filter:`` does not apply to ``/arm1/safety_filter``. This merges the sections
+    that apply to the node as if it ran without a namespace (``/**``, ``node``, ``/node``),
+    and those naming it in the namespace (``/**/node``, ``/arm1/node``), the more specific
+    last, under ``/**``: the file is the node's own, and a plain ``-p name:=value`` takes
+    precedence over ``/**`` values.
+    """
+    content = yaml.safe_load(Path(params_file).read_text()) or {}
+    fqn = process_key(node, namespace)
+    merged: dict[str, Any] = {}
+    for section in ('/**', '/**/' + node, node, '/' + node, fqn.lstrip('/'), fqn):
+        merged.update((content.get(section) or {}).get('ros__parameters') or {})
+    return {'/**': {'ros__parameters': merged}}
 
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:
@@ -48,28 +79,46 @@ class NodeProcesses:
         self.env = ros_environment(domain)
         self.processes: dict[str, subprocess.Popen] = {}
 
-    def start(self, node: str, *overrides: str, params_file: Path | None = None
-              ) -> subprocess.Popen:
+    def start(self, node: str, *overrides: str, params_file: Path | None = None,
+              namespace: str = '') -> subprocess.Popen:
         """Start ``node`` with a parameter file and ``name:=value`` overrides.
 
         Overrides go in as ``-p <node>:<name>:=<value>``, a rule scoped to the node: a plain
         ``-p name:=value`` does not override the parameter file's node section.
+
+        With ``namespace`` (e.g. ``'/arm1'``) the node runs with ``-r __ns:=/arm1`` and is
+        known by :func:`process_key` (``'/arm1/<node>'``) in :attr:`processes`, :meth:`log`
+        and :meth:`stop`; its log is ``arm1.<node>.log``. A ``-p`` rule cannot name a
+        namespaced node and the file's node section does not reach it, so it gets its own
+        file (:func:`namespaced_parameters`, written to the log folder) and plain
+        ``-p <name>:=<value>`` overrides: the same parameters as without a namespace.
         """
+        key = process_key(node, namespace)
         args = [str(BIN / node), '--ros-args']
+        if namespace:
+            args += ['-r', f'__ns:=/{namespace.strip("/")}']
+        if params_file is not None and namespace:
+            own = self.log_folder / f'{self._log_name(key)}.params.yaml'
+            own.write_text(yaml.safe_dump(namespaced_parameters(params_file, node, namespace)))
+            params_file = own
         if params_file is not None:  # absolute: the node runs in the log folder
             args += ['--params-file', str(Path(params_file).resolve())]
         for override in overrides:
-            args += ['-p', f'{node}:{override}']
-        with open(self.log_folder / f'{node}.log', 'w') as log:
+            args += ['-p', override if namespace else f'{node}:{override}']
+        with open(self.log_folder / f'{self._log_name(key)}.log', 'w') as log:
             process = subprocess.Popen(args, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                        stdin=subprocess.DEVNULL, cwd=self.log_folder,
                                        start_new_session=True)
-        self.processes[node] = process
+        self.processes[key] = process
         return process
 
+    @staticmethod
+    def _log_name(key: str) -> str:
+        return key.strip('/').replace('/', '.')
+
     def log(self, node: str) -> str:
-        """Return what the node printed so far."""
-        path = self.log_folder / f'{node}.log'
+        """Return what the node (or ``'/arm1/<node>'``) printed so far."""
+        path = self.log_folder / f'{self._log_name(node)}.log'
         return path.read_text() if path.exists() else ''
 
     def stop(self, node: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int | None:

@@ -43,9 +43,14 @@ class NodeProcesses(launcher.NodeProcesses):
         super().__init__(domain, folder)
         self.folder = Path(folder)
 
-    def start(self, node: str, *overrides: str, params_file: bool = True) -> subprocess.Popen:
-        """Start ``node`` with config/experiment.yaml and node-scoped overrides."""
-        return super().start(node, *overrides, params_file=CONFIG if params_file else None)
+    def start(self, node: str, *overrides: str, params_file: bool = True,
+              namespace: str = '') -> subprocess.Popen:
+        """Start ``node`` with config/experiment.yaml and node-scoped overrides.
+
+        With ``namespace`` (``'/arm1'``) the node runs in it and is ``'/arm1/<node>'`` here.
+        """
+        return super().start(node, *overrides, params_file=CONFIG if params_file else None,
+                             namespace=namespace)
 
 
 class RosProbe:
