@@ -8,7 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 # pip requirement -> the rosdep keys in package.xml that provide the same thing (every key
-# checked by hand against ros/rosdistro's rosdep/base.yaml, python.yaml and jazzy/distribution.yaml).
+# checked by hand against ros/rosdistro: rosdep/base.yaml, python.yaml, jazzy/distribution.yaml).
 PIP_TO_ROSDEP = {
     'ros-jazzy-rclpy': {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'rosgraph_msgs'},
     'ros-jazzy-common-interfaces': {'diagnostic_msgs', 'geometry_msgs', 'sensor_msgs',
