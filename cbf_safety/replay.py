@@ -119,7 +119,9 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
             writer.add_topic(topic, msgtype)
         writer.write('/robot_description', _ns(log.t[0]),
                      writer.message('std_msgs/msg/String',
-                                    data=Path(robot.urdf_path).read_text()))
+                                    data=(Path(robot.urdf_path).read_text()
+                                          if robot.urdf_path is not None
+                                          else config.robot_description)))
         for stamp, log_stamp, p in zip(recording.stamps_s, recording.log_stamps_s,
                                        recording.positions):
             writer.write(recording.topic, _ns(log_stamp), writer.message(

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+import yaml
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TransformStamped
@@ -26,6 +27,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
+from cbf_safety import launcher
 from cbf_safety.bag_io import ResultBagWriter
 from cbf_safety.core.closed_loop import ExperimentConfig
 from cbf_safety.parameters import NODES, START_POSITIONS, load_parameter_file, specs_for
@@ -370,3 +372,27 @@ def test_bag_player_keeps_stamps_publishes_clock_and_exits_when_done(ros, tmp_pa
     outside = sim[(sim < bag_start) | (sim > ticks[-1])]
     assert outside.size == 0, (f'{outside.size} of {sim.size} stamps outside [{bag_start:.3f}, '
                                f'{ticks[-1]:.3f}]: {outside[:5]}')
+
+
+def test_robot_description_may_be_urdf_text_as_ros_carries_it(ros, tmp_path):
+    """``robot_description`` holding the URDF text itself (as the ROS parameter and topic
+    carry it), from a parameter file: the driver starts, latches that text, and reports
+    the arm's joints; the filter starts on the same text."""
+    processes, probe = ros
+    bundled = (ROOT / 'cbf_safety' / 'urdf' / 'fanuc_cr15ia_like.urdf').read_text()
+    text = bundled.replace('<robot name="fanuc_cr15ia_like"', '<robot name="arm_from_text"')
+    assert text != bundled  # so the latched text can only be the parameter's
+    params = tmp_path / 'urdf_text.yaml'
+    params.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'robot_description': text}}}))
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    descriptions = probe.record('/robot_description', String, latched)
+    states = probe.record('/joint_states', JointState)
+    for node in ('robot_driver_sim', 'safety_filter'):  # this file only
+        launcher.NodeProcesses.start(processes, node, params_file=params)
+    assert probe.spin_until(lambda: descriptions and states, 30.0), \
+        processes.log('robot_driver_sim')
+    assert descriptions[0][1].data == text
+    assert list(states[-1][1].name) == list(ExperimentConfig().robot().joint_names)
+    probe.parameters('safety_filter', timeout=30.0)
+    assert processes.processes['safety_filter'].poll() is None, processes.log('safety_filter')

@@ -318,7 +318,9 @@ def _library_stderr() -> Iterator[list[str]]:
 
 
 def urdf_text(robot_description: str) -> str:
-    """Return the URDF text of ``robot_description`` (path) or of the bundled arm."""
+    """Return the URDF text of ``robot_description``: URDF text, a path, or '' (bundled)."""
+    if robot_description.lstrip().startswith('<'):
+        return robot_description
     path = robot_description or bundled_urdf_path('fanuc_cr15ia_like')
     with open(path, encoding='utf-8') as handle:
         return handle.read()

@@ -145,11 +145,11 @@ class RobotDriverSimNode(CbfNode):
         q0 = np.array(self.params['initial_positions'], dtype=float)
         if q0.shape != (robot.n,):
             raise ConfigError(f'initial_positions needs {robot.n} values (one per joint of '
-                              f'{robot.urdf_path.name}), got {q0.shape[0]}')
+                              f'{robot.source}), got {q0.shape[0]}')
         v_max = np.array(robot.velocity_limit, dtype=float)
         if not np.all(v_max > 0.0):  # NaN too
             bad = [n for n, v in zip(self.joint_names, v_max) if not v > 0.0]
-            raise ConfigError(f'{robot.urdf_path.name}: joint(s) {", ".join(bad)} have no '
+            raise ConfigError(f'{robot.source}: joint(s) {", ".join(bad)} have no '
                               f'velocity limit > 0; the driver checks commands against them')
         self.delay = float(self.params['delay'])
         self.period = 1.0 / float(self.params['rate'])
