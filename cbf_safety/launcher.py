@@ -1,6 +1,7 @@
 """Start the cbf_safety nodes as processes, as ``ros2 launch`` would, and stop them all.
 
-Each node runs as its console script (``<prefix>/bin/<node> --ros-args ...``) in its own
+Each node runs as its executable (:func:`node_executable`: ``lib/cbf_safety/<node>`` of a
+colcon install, or the console script ``<prefix>/bin/<node>``) with ``--ros-args ...`` in its own
 process group and session, with DDS discovery limited to this machine and a chosen
 ``ROS_DOMAIN_ID``. :meth:`NodeProcesses.stop_all` sends SIGINT to every group, waits, and
 SIGKILLs whatever is left, so no process outlives the run (use it in a ``finally``).
@@ -15,6 +16,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -22,7 +24,38 @@ from typing import Any
 
 import yaml
 
+from cbf_safety.core.errors import BadInputError
+
 BIN = Path(sys.prefix) / 'bin'
+"""Where pip puts the console scripts."""
+PACKAGE = 'cbf_safety'
+
+
+def node_executable(node: str) -> Path:
+    """Return the executable of ``node``, found as ``ros2 run`` finds it.
+
+    First ``lib/cbf_safety/<node>`` under each prefix of ``AMENT_PREFIX_PATH`` that the
+    ament index knows the package in (a colcon install), then the console script in
+    ``<sys.prefix>/bin`` (pip), then ``PATH``.
+
+    Raises:
+        BadInputError: Nowhere; the message says where it looked, in one line.
+    """
+    places = []
+    for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
+        marker = Path(prefix) / 'share' / 'ament_index' / 'resource_index' / 'packages'
+        if (marker / PACKAGE).is_file():
+            places.append(Path(prefix) / 'lib' / PACKAGE / node)
+    places.append(BIN / node)
+    for place in places:
+        if os.access(place, os.X_OK):
+            return place
+    found = shutil.which(node)
+    if found:
+        return Path(found)
+    raise BadInputError(f'executable {node!r} not found (looked in '
+                        f'{", ".join(str(p.parent) for p in places)} and PATH): install '
+                        f'the package (pip install -e . or colcon build and source it)')
 
 
 def ros_environment(domain: int) -> dict[str, str]:
@@ -94,7 +127,7 @@ class NodeProcesses:
         ``-p <name>:=<value>`` overrides: the same parameters as without a namespace.
         """
         key = process_key(node, namespace)
-        args = [str(BIN / node), '--ros-args']
+        args = [str(node_executable(node)), '--ros-args']
         if namespace:
             args += ['-r', f'__ns:=/{namespace.strip("/")}']
         if params_file is not None and namespace:

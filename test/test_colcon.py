@@ -102,3 +102,23 @@ def test_installed_executable_starts_and_stops(install: Path, node: str, tmp_pat
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
     assert 'Traceback' not in log.read_text()
+
+
+def test_the_launcher_finds_the_installed_executables_as_ros2_run_does(install: Path) -> None:
+    """From a colcon install (its ament index first on AMENT_PREFIX_PATH) ``cbf_safety demo``
+    and ``replay --realtime`` start the nodes of ``lib/cbf_safety/``; with none anywhere,
+    one line says where it looked."""
+    probe = ('from cbf_safety.launcher import node_executable; '
+             'print(node_executable("safety_filter"))')
+    env = _installed_env(install, 90)
+    found = subprocess.run([sys.executable, '-c', probe], env=env, capture_output=True,
+                           text=True, timeout=60)
+    assert found.returncode == 0, found.stderr
+    assert Path(found.stdout.strip()) == install / 'lib' / 'cbf_safety' / 'safety_filter'
+    missing = ('from cbf_safety.launcher import node_executable; '
+               'node_executable("no_such_node")')
+    refused = subprocess.run([sys.executable, '-c', missing], env=env, capture_output=True,
+                             text=True, timeout=60)
+    assert refused.returncode != 0
+    assert "executable 'no_such_node' not found (looked in" in refused.stderr
+    assert str(install / 'lib' / 'cbf_safety') in refused.stderr
