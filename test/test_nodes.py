@@ -330,6 +330,7 @@ def test_bag_recorder_writes_every_message_it_received_on_sigterm(ros, tmp_path)
     assert by_topic['/robot_description'] == ['<robot name="test"/>']
     assert qos['/robot_description'].durability.name == 'TRANSIENT_LOCAL'
     assert 'wrote 251 messages' in processes.log('bag_recorder')
+    assert 'Failed to publish log message to rosout' not in processes.log('bag_recorder')
 
 
 def test_bag_player_keeps_stamps_publishes_clock_and_exits_when_done(ros, tmp_path):

@@ -21,6 +21,7 @@ Names resolve as the nodes' own topics do: an absolute name is used as given, a 
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import Counter
 from functools import partial
@@ -137,9 +138,13 @@ class BagRecorderNode(CbfNode):
         if not self.writer.closed:
             self.writer.close()
             total = sum(self.written.values())
-            self.get_logger().info(
-                f'wrote {total} messages to {self.writer.folder}: ' + ', '.join(
-                    f'{topic} {self.written[topic]}' for topic in sorted(self.subscribed)))
+            text = f'wrote {total} messages to {self.writer.folder}: ' + ', '.join(
+                f'{topic} {self.written[topic]}' for topic in sorted(self.subscribed))
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # SIGINT already shut rclpy down: no /rosout, the same line on the console
+                print(f'[INFO] [{time.time():.9f}] [{self.get_name()}]: {text}',
+                      file=sys.stderr, flush=True)
         super().destroy_node()
 
 
