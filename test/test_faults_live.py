@@ -99,6 +99,11 @@ def test_the_node_is_the_supervisor_its_input_log_replays_to_the_same_commands(r
     safety = ArmSafetyFilter(config.robot(), filter_config(values), np.zeros(6))
     assert safety.qp.solver == 'daqp'
     records = [json.loads(line) for line in journal.read_text().splitlines()]
+    # Each input with its stamp and the node-clock time it arrived, in arrival order.
+    received = np.array([r['received'] for r in records])
+    assert np.all(np.diff(received) >= 0.0)
+    assert {r['kind'] for r in records} >= {'plan', 'measured', 'obstacles', 'nominal',
+                                            'publishers', 'cycle'}
     decisions = replay_journal(records, CycleSupervisor(safety, supervisor_config(values)))
     by_stamp = {round(d.stamp_s * 1e9): d for d in decisions}
     _, stamps, q, v = command_arrays(run.commands)

@@ -181,7 +181,9 @@ class SafetyFilterNode(CbfNode):
             f'{self.filter.config.gamma:g} 1/s, control points {", ".join(self.point_names)}')
 
     def _write_journal(self, record: dict[str, Any]) -> None:
+        """Write one input or cycle, with the node-clock time it arrived (``received``, s)."""
         assert self._journal_file is not None
+        record['received'] = now_s(self)
         self._journal_file.write(json.dumps(record) + '\n')
 
     def destroy_node(self) -> None:
