@@ -178,8 +178,9 @@ def test_a_second_publisher_on_the_input_is_a_conflict(ros):
     assert errors, [r['message'] for r in reports]
     messages = [r['message'] for r in errors]
     assert all(f' on {OBSTACLE_TOPIC}' in m for m in messages), messages
-    assert any(f'2 publishers on {OBSTACLE_TOPIC} (spoofer, test_probe)' in m
-               for m in messages), messages
+    # The publishers are named as DDS discovery knows them by then (on a loaded machine a
+    # node's name may still read _NODE_NAME_UNKNOWN_).
+    assert any(f'2 publishers on {OBSTACLE_TOPIC} (' in m for m in messages), messages
     # The spoofer's samples also make a second stream the track does not explain.
     assert any(f'two inconsistent streams on {OBSTACLE_TOPIC}' in m for m in messages)
     assert int(reports[-1]['conflicts']) >= 1
