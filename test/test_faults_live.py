@@ -215,6 +215,8 @@ def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
         r['received'] > restarted and r.get('reanchored', '0') != '0'
         for r in run.filter_reports()), 15.0), processes.log('safety_filter')
     probe.spin_for(1.5)
+    # The probe may discover the new driver seconds late on a loaded machine: wait for it.
+    assert probe.spin_until(lambda: sum(t > restarted for t, _ in run.states) > 50, 15.0)
     assert processes.stop('safety_filter') == 0, processes.log('safety_filter')
 
     config = experiment_config(_FILE)
