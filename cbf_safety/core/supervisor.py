@@ -122,6 +122,11 @@ class SupervisorConfig:
         if self.robot_delay_s is not None:
             fields_nonnegative(self, ('robot_delay_s',))
 
+    @property
+    def robot_lag_s(self) -> float:
+        """The robot's own command delay: ``robot_delay_s``, else ``delay_s``, s."""
+        return self.delay_s if self.robot_delay_s is None else self.robot_delay_s
+
 
 @dataclass(slots=True)
 class Decision:
@@ -155,8 +160,8 @@ class _Joint:
 
 def _history_length(safety: ArmSafetyFilter, config: SupervisorConfig) -> int:
     """Commands to keep for the robot-follows check: the delay and a margin, at 4× the rate."""
-    delay = config.delay_s if config.robot_delay_s is None else config.robot_delay_s
-    return int((delay + config.obstacle_timeout_s) / (0.25 * safety.config.period_s)) + 8
+    return int((config.robot_lag_s + config.obstacle_timeout_s)
+               / (0.25 * safety.config.period_s)) + 8
 
 
 class CycleSupervisor:
@@ -318,8 +323,7 @@ class CycleSupervisor:
         if measured is None or measured.stamp_s == self._checked_s:
             return False
         self._checked_s = measured.stamp_s
-        delay = self.config.robot_delay_s
-        t = measured.stamp_s - (self.config.delay_s if delay is None else delay)
+        t = measured.stamp_s - self.config.robot_lag_s
         stamps = self._sent_t
         if len(stamps) < 2 or not stamps[0] <= t <= stamps[-1]:
             return False  # not commanded that long yet (a new chain): nothing to compare
@@ -359,22 +363,15 @@ class CycleSupervisor:
         """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
         plan, measured, safety = self.plan, self.measured, self.filter
         assert plan is not None
-        reanchor = False
-        if measured is not None:
-            # The chain now, before this cycle's step of at most q̇_max Δt: the command
-            # then lies within the bound with Δt.
-            bound = self._bound(now_s, measured.stamp_s, 0.0)
-            reanchor = bool(np.any(np.abs(safety.q - measured.q) > bound))
-        if not reanchor and self._not_following():
+        if measured is None:
+            return False
+        if not self._far(safety.q, now_s):
+            if not self._not_following():
+                return False
             # A robot that does not follow the commands (a controller in a protective stop
             # holds still): its measurement is the only truth; start at rest there.
-            assert measured is not None
             self._reset(measured.q)
-            return True
-        if not reanchor:
-            return False
-        if measured is not None and np.any(
-                np.abs(plan.q - measured.q) > self._bound(now_s, measured.stamp_s, 0.0)):
+        elif self._far(plan.q, now_s):
             self._reset(measured.q)  # the prediction is off as well: start at rest there
         else:  # the robot's own motion, within the limit (a prediction can overshoot it)
             self._reset(plan.q, np.clip(plan.v, -safety.max_velocity, safety.max_velocity))
@@ -385,24 +382,23 @@ class CycleSupervisor:
         measured = self.measured
         if measured is None or now_s - measured.stamp_s > self.config.obstacle_timeout_s:
             return False
-        if not np.any(np.abs(self.filter.q - measured.q)
-                      > self._bound(now_s, measured.stamp_s, 0.0)) and not self._not_following():
+        if not (self._far(self.filter.q, now_s) or self._not_following()):
             return False
         self._reset(measured.q)
         return True
 
-    def _bound(self, now_s: float, measured_s: float, dt: float) -> np.ndarray:
-        """Farthest a command may lie from the measured position, per joint, rad."""
-        delay = self.config.robot_delay_s
-        horizon = max(now_s - measured_s, 0.0) + dt + (
-            self.config.delay_s if delay is None else delay)
-        return self.filter.max_velocity * horizon + self.config.reanchor_tolerance_rad
+    def _far(self, q: np.ndarray, now_s: float) -> bool:
+        """Tell whether ``q`` lies farther from the measured position than the robot can.
 
-    def command_bound(self, now_s: float) -> np.ndarray | None:
-        """Return rule 5's bound for a command sent at ``now_s`` (None before a measurement)."""
-        if self.measured is None:
-            return None
-        return self._bound(now_s, self.measured.stamp_s, self.filter.config.period_s)
+        The bound is ``q̇_max (t − t_meas + τ) + reanchor_tolerance_rad`` per joint: checked
+        on the chain before this cycle's step of at most q̇_max Δt, so the command then lies
+        within it with Δt.
+        """
+        measured = self.measured
+        assert measured is not None
+        horizon = max(now_s - measured.stamp_s, 0.0) + self.config.robot_lag_s
+        bound = self.filter.max_velocity * horizon + self.config.reanchor_tolerance_rad
+        return bool(np.any(np.abs(q - measured.q) > bound))
 
     def obstacles_at(self, target: float) -> ObstacleSet:
         """Return the obstacle points the QP keeps clear of at t + τ = ``target``.

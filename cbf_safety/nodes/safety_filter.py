@@ -146,7 +146,6 @@ class SafetyFilterNode(CbfNode):
         self.used_obstacles: np.ndarray = np.zeros((0, 3))
         self.used_velocities: np.ndarray = np.zeros((0, 3))
         self.cycles = 0
-        self.command_publishers = 1
         self._last_cycle: float | None = None
         self._report = DecisionSummary()
         self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
@@ -279,15 +278,12 @@ class SafetyFilterNode(CbfNode):
 
     def _count_publishers(self) -> None:
         topic = self.command_pub.topic_name  # resolved: namespace and remaps
-        count = self.count_publishers(topic)
-        if count != self.command_publishers:
-            if count > 1:
-                self.get_logger().error(f'{count} publishers on {topic}: braking '
-                                        'until this node is the only one')
-            elif self.command_publishers > 1:
-                self.get_logger().info(f'this node is the only publisher on {topic} '
-                                       'again')
-            self.command_publishers = count
+        count, before = self.count_publishers(topic), self.supervisor.command_publishers
+        if count > 1 and before <= 1:
+            self.get_logger().error(f'{count} publishers on {topic}: braking until this '
+                                    'node is the only one')
+        elif count <= 1 < before:
+            self.get_logger().info(f'this node is the only publisher on {topic} again')
         self.supervisor.on_command_publishers(count)
 
     # -- the control cycle
@@ -363,7 +359,7 @@ class SafetyFilterNode(CbfNode):
             'late_cycles': report.late,
             'cycles': self.cycles,
             'reanchored': report.reanchored,
-            'command_publishers': self.command_publishers,
+            'command_publishers': self.supervisor.command_publishers,
             'qp_solver': self.filter.qp.solver,
         }
         for name in STATUSES:
