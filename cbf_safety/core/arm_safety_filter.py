@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike
 
 from cbf_safety.core.barriers import DistanceVelocityBarrier
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.validation import fields_nonnegative, fields_positive
+from cbf_safety.core.validation import fields_nonnegative, fields_positive, shown
 from cbf_safety.core.robot_model import RobotModel
 from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
                                            SafetyFilterSettings)
@@ -58,10 +58,9 @@ def _per_joint(name: str, value: float | ArrayLike, n: int) -> np.ndarray:
     given = np.asarray(value, dtype=float)
     if given.size not in (1, n):
         raise ConfigError(f'{name} needs one value or {n} (one per joint), got {given.size}')
-    array = np.broadcast_to(given.reshape(-1)[:n] if given.size == n else given.reshape(()),
-                            (n,)).copy()
+    array = np.broadcast_to(given.reshape(-1), (n,)).copy()
     if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
-        raise ConfigError(f'{name} must be > 0 (a scalar or {n} values), got {value!r}')
+        raise ConfigError(f'{name} must be > 0 (a scalar or {n} values), got {shown(value)}')
     return array
 
 

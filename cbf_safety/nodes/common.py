@@ -262,15 +262,6 @@ def validated(build: Callable[[dict[str, Any]], Any]) -> Validator:
     return validate
 
 
-def per_joint(name: str, values: list[float], n: int) -> float | np.ndarray:
-    """Return a limit given as one value or one per joint (scalar or (n,) array)."""
-    if len(values) == 1:
-        return float(values[0])
-    if len(values) != n:
-        raise ConfigError(f'{name} needs 1 or {n} values (one per joint), got {len(values)}')
-    return np.array(values, dtype=float)
-
-
 def load_robot(robot_description: str, control_points: list[str] | None = None,
                radii: list[float] | None = None, task_frame: str | None = None) -> RobotModel:
     """Load the robot model: the URDF path of ``robot_description`` or the bundled arm.
