@@ -205,9 +205,7 @@ class RobotModel:
     def __init__(self, urdf_path: str | Path, control_points: Sequence[ControlPoint] = (),
                  task_frame: str | None = None, armature: np.ndarray | None = None) -> None:
         if _is_urdf_text(urdf_path):
-            model = self._parse_urdf_text(str(urdf_path))
-            self._setup(model, None, f'URDF text of {model.name!r}', control_points,
-                        task_frame, armature)
+            self._setup_text(str(urdf_path), control_points, task_frame, armature)
             return
         path = Path(urdf_path)
         if not path.is_file():
@@ -239,10 +237,8 @@ class RobotModel:
         """
         if not isinstance(urdf_xml, str):
             raise ModelLoadError(f'URDF text must be a string, got {type(urdf_xml).__name__}')
-        model = cls._parse_urdf_text(urdf_xml)
         robot = cls.__new__(cls)
-        robot._setup(model, None, f'URDF text of {model.name!r}', control_points, task_frame,
-                     armature)
+        robot._setup_text(urdf_xml, control_points, task_frame, armature)
         return robot
 
     @classmethod
@@ -273,12 +269,15 @@ class RobotModel:
                      armature)
         return robot
 
-    @staticmethod
-    def _parse_urdf_text(urdf_xml: str) -> pin.Model:
+    def _setup_text(self, urdf_xml: str, control_points: Sequence[ControlPoint],
+                    task_frame: str | None, armature: np.ndarray | None) -> None:
+        """Parse URDF XML text with Pinocchio and set up from it."""
         try:
-            return pin.buildModelFromXML(urdf_xml)
+            model = pin.buildModelFromXML(urdf_xml)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
             raise ModelLoadError(f'cannot parse URDF text: {_one_line(exc)}') from exc
+        self._setup(model, None, f'URDF text of {model.name!r}', control_points, task_frame,
+                    armature)
 
     def _setup(self, model: pin.Model, path: Path | None, source: str,
                control_points: Sequence[ControlPoint], task_frame: str | None,
