@@ -229,14 +229,16 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     next_sample = 0
     published = -np.inf  # newest sample stamp the tracker has reported
     for i, t in enumerate(times):
+        first = next_sample
         while next_sample < order.shape[0] and log_stamps_s[order[next_sample]] <= t + 1e-9:
             j = order[next_sample]
             tracker.add_sample(obstacle_name, float(stamps_s[j]), positions[j], now_s=t)
             next_sample += 1
         # The tracker node publishes after each sample it takes in (accepted or a candidate),
-        # the predictor node predicts it to now + τ: here both at the cycle's t.
-        report = tracker.report(t)
-        if report.names and report.stamp_s > published:
+        # the predictor node predicts it to now + τ: here both at the cycle's t. Without a
+        # new sample the report's newest stamp cannot advance: nothing to publish.
+        report = tracker.report(t) if next_sample > first else None
+        if report is not None and report.names and report.stamp_s > published:
             published = report.stamp_s
             if config.use_predictor:
                 p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
