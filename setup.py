@@ -67,13 +67,13 @@ setup(
     entry_points={
         'console_scripts': [
             'cbf_safety = cbf_safety.cli:main',
-            'obstacle_tracker = cbf_safety.nodes.obstacle_tracker:main',
-            'delay_predictor = cbf_safety.nodes.delay_predictor:main',
-            'nominal_trajectory = cbf_safety.nodes.nominal_trajectory:main',
-            'safety_filter = cbf_safety.nodes.safety_filter:main',
-            'robot_driver_sim = cbf_safety.nodes.robot_driver_sim:main',
-            'bag_player = cbf_safety.nodes.bag_player:main',
-            'bag_recorder = cbf_safety.nodes.bag_recorder:main',
+            'obstacle_tracker = cbf_safety.ros.nodes.obstacle_tracker:main',
+            'delay_predictor = cbf_safety.ros.nodes.delay_predictor:main',
+            'nominal_trajectory = cbf_safety.ros.nodes.nominal_trajectory:main',
+            'safety_filter = cbf_safety.ros.nodes.safety_filter:main',
+            'robot_driver_sim = cbf_safety.ros.nodes.robot_driver_sim:main',
+            'bag_player = cbf_safety.ros.nodes.bag_player:main',
+            'bag_recorder = cbf_safety.ros.nodes.bag_recorder:main',
         ],
     },
 )

@@ -10,11 +10,11 @@ import argparse
 import json
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Callable, Sequence
 
 from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.experiment.paths import default_out
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -48,16 +48,6 @@ def _nonnegative(text: str) -> float:
     return value
 
 
-def default_out(kind: str, name: str) -> Path:
-    """Return a new folder under ./runs/ named for the command, the input and the time."""
-    stamp = time.strftime('%Y%m%d-%H%M%S')
-    base = Path('runs') / f'{kind}-{name}-{stamp}'
-    path, k = base, 1
-    while path.exists():
-        path, k = Path(f'{base}-{k}'), k + 1
-    return path
-
-
 def _bag_name(bag: Path) -> str:
     return bag.stem if bag.suffix == '.mcap' else bag.name
 
@@ -89,15 +79,15 @@ def _print_summary(summary: dict, out: Path) -> None:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from cbf_safety.experiment_plots import plot_barrier, plot_trajectory
-    from cbf_safety.replay import build_config, run_replay
+    from cbf_safety.experiment.plots import plot_barrier, plot_trajectory
+    from cbf_safety.experiment.replay import build_config, run_replay
     if not args.bag.exists():
         raise BadInputError(f'bag not found: {args.bag}')
     config = build_config(args.params, args.gamma, args.delay, not args.no_predictor)
     out = args.out or default_out('replay', _bag_name(args.bag))
     if args.realtime:
         try:
-            from cbf_safety.live import run_live
+            from cbf_safety.ros.live import run_live
         except ModuleNotFoundError:
             return _not_yet('replay --realtime')
         summary = run_live(args.bag, out, args.params, args.gamma, args.delay,
@@ -117,8 +107,8 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from cbf_safety.replay import build_config
-    from cbf_safety.sweep import run_sweep
+    from cbf_safety.experiment.replay import build_config
+    from cbf_safety.experiment.sweep import run_sweep
     if not args.bag.exists():
         raise BadInputError(f'bag not found: {args.bag}')
     config = build_config(args.params, None, args.delay, not args.no_predictor)
@@ -146,7 +136,7 @@ def _paper(args: argparse.Namespace) -> int:
 
 
 def _bag_repair(args: argparse.Namespace) -> int:
-    from cbf_safety.bag_repair import repair_bag
+    from cbf_safety.experiment.bag_repair import repair_bag
     out = args.out or args.bag.with_name(_bag_name(args.bag) + '_repaired')
     report = repair_bag(args.bag, out)
     topics = ', '.join(f'{topic} {count}' for topic, count in sorted(report.messages.items()))
@@ -162,7 +152,7 @@ def _not_yet(command: str) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     try:
-        from cbf_safety.live import run_demo
+        from cbf_safety.ros.live import run_demo
     except ModuleNotFoundError:
         return _not_yet('demo')
     return run_demo(args.out)
@@ -170,7 +160,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     try:
-        from cbf_safety.bench import run_bench
+        from cbf_safety.bench.report import run_bench
     except ModuleNotFoundError:
         return _not_yet('bench')
     report = run_bench(quick=args.quick, live=not args.no_live)

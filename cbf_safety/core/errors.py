@@ -15,3 +15,16 @@ class BadInputError(CbfSafetyError):
 
 class ModelLoadError(BadInputError):
     """A robot description (URDF) cannot be loaded or lacks a requested frame."""
+
+
+def one_line(err: BaseException, limit: int | None = None) -> str:
+    """Return an exception's message on one line (its type name if it has none).
+
+    Args:
+        err: the exception.
+        limit: cut the text to this many characters (None: whole).
+    """
+    text = ' '.join(str(err).split())
+    if limit is not None:
+        text = text[:limit]
+    return text or type(err).__name__

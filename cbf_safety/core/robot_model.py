@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from cbf_safety.core.errors import BadInputError, ConfigError, ModelLoadError
+from cbf_safety.core.errors import BadInputError, ConfigError, ModelLoadError, one_line
 
 _WORLD = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -166,11 +166,6 @@ def bundled_urdf_path(name: str) -> Path:
     return path
 
 
-def _one_line(exc: BaseException) -> str:
-    text = ' '.join(str(exc).split())
-    return text[:200] if text else type(exc).__name__
-
-
 def _is_urdf_text(source: object) -> bool:
     """Tell URDF XML text (a string whose first non-blank character is '<') from a path."""
     return isinstance(source, str) and source.lstrip().startswith('<')
@@ -213,7 +208,7 @@ class RobotModel:
         try:
             model = pin.buildModelFromUrdf(str(path))
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
-            raise ModelLoadError(f'cannot parse URDF {path}: {_one_line(exc)}') from exc
+            raise ModelLoadError(f'cannot parse URDF {path}: {one_line(exc, 200)}') from exc
         self._setup(model, path, path.name, control_points, task_frame, armature)
 
     @classmethod
@@ -275,7 +270,7 @@ class RobotModel:
         try:
             model = pin.buildModelFromXML(urdf_xml)
         except Exception as exc:  # Pinocchio raises ValueError/RuntimeError on bad XML.
-            raise ModelLoadError(f'cannot parse URDF text: {_one_line(exc)}') from exc
+            raise ModelLoadError(f'cannot parse URDF text: {one_line(exc, 200)}') from exc
         self._setup(model, None, f'URDF text of {model.name!r}', control_points, task_frame,
                     armature)
 

@@ -1,6 +1,6 @@
 """One control cycle's decision: which inputs to trust, and what the robot is commanded.
 
-The ``safety_filter`` node and the offline closed loop (:func:`~cbf_safety.core.closed_loop.
+The ``safety_filter`` node and the offline closed loop (:func:`~cbf_safety.experiment.closed_loop.
 run_closed_loop`, behind ``replay``, ``sweep`` and the bench) both run this object, so the
 loop every γ sweep validates is the loop that is deployed. The runner hands it its inputs as
 they arrive (each with the stamp it refers to) and calls :meth:`CycleSupervisor.cycle` on the

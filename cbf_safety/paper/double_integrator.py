@@ -32,7 +32,7 @@ import numpy as np
 from cbf_safety.core.barriers import DoubleIntegratorBarrier
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.safety_filter import FilterStatus, SafetyFilterQP
-from cbf_safety.paper.plotting import new_figure, save
+from cbf_safety.plotting import new_figure, save
 
 # A barrier below this value counts as a violation of the safe set.
 VIOLATION_TOL = 1e-9

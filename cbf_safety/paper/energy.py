@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from cbf_safety.core.barriers import EnergyBarrier
-from cbf_safety.paper.plotting import new_figure, save
 from cbf_safety.paper.puma_dynamics import simulate as simulate_kinematic
 from cbf_safety.paper.puma_setup import PumaScenario, Trace, WristScene, simulate_dynamic
+from cbf_safety.plotting import new_figure, save
 
 GAMMA = 20.0  # violates h >= 0 with the kinematic filter (puma_dynamics.GAMMAS)
 GAMMA_E = 1500.0  # the paper's value (Fig. 9); it works with our K_vel as well

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cbf_safety.paper.plotting import new_figure, save
 from cbf_safety.paper.puma_setup import PumaScenario, Trace, WristScene, simulate_dynamic
+from cbf_safety.plotting import new_figure, save
 
 # Our choice (the paper does not give its values): with the K_vel of puma_setup, γ = 1 stays
 # clearly safe, γ = 5 (the value of Figs. 6-7) only just, γ = 20 violates h ≥ 0.

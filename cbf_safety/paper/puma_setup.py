@@ -21,10 +21,10 @@ import pinocchio as pin
 
 from cbf_safety.core.barriers import BarrierRows, SphereBarrier
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.validation import fields_nonnegative, finite_vector
 from cbf_safety.core.robot_model import ControlPoint, RobotModel
 from cbf_safety.core.safety_filter import FilterResult, FilterStatus, SafetyFilterQP
 from cbf_safety.core.simulated_robot import DynamicRobot
+from cbf_safety.core.validation import fields_nonnegative, finite_vector
 
 # Section IV-B: "Both R and R_w were set equal to 0.1 m".
 OBSTACLE_RADIUS_M = 0.1

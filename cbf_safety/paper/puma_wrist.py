@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cbf_safety.paper.plotting import new_figure, save
 from cbf_safety.paper.puma_setup import PumaScenario, Trace, WristScene, new_trace
+from cbf_safety.plotting import new_figure, save
 
 GAMMA = 5.0  # Section IV-B, footnote 5
 PAPER_H_MIN = 1.3e-3  # Section IV-B

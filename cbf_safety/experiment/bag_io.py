@@ -1,0 +1,524 @@
+"""Read recorded obstacle tracks from rosbag2/MCAP bags and write result bags.
+
+Reading: a VICON track as published by vicon_bridge (paper Sec. VII-A: the top corner of
+a box tracked at 100 Hz), i.e. ``geometry_msgs/msg/TransformStamped`` messages, becomes
+an :class:`ObstacleRecording` of numpy arrays (seconds, metres). Every problem with the
+file is reported as one :class:`~cbf_safety.core.errors.BadInputError` line; no library
+traceback escapes.
+
+Writing: :class:`ResultBagWriter` writes a rosbag2 folder (``metadata.yaml`` + one zstd
+chunk-compressed ``.mcap``, metadata version 9 as ROS 2 Jazzy writes it) that ``ros2 bag``,
+the ``mcap`` tools and Foxglove read.
+
+Neither part imports rclpy; messages are ``rosbags`` typestore objects (ROS 2 Jazzy store).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from cbf_safety.core.errors import BadInputError, one_line
+
+TRANSFORM_STAMPED = 'geometry_msgs/msg/TransformStamped'
+"""The obstacle message type (what vicon_bridge publishes)."""
+
+DEFAULT_OBSTACLE_TOPIC = '/vicon/box/box'
+"""The preferred obstacle topic when a bag holds several TransformStamped topics."""
+
+ROSBAG2_VERSION = 9
+"""rosbag2 metadata version written (the one ROS 2 Jazzy's rosbag2 0.26 writes)."""
+
+_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+# rmw's "infinite" duration as rosbag2 (Jazzy) stores it in offered_qos_profiles.
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+
+
+def _qos(latched: bool) -> Qos:
+    """Return the offered QoS recorded for a topic (transient_local when latched)."""
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=1 if latched else 10,
+        reliability=QosReliability.RELIABLE,
+        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        deadline=_INFINITE,
+        lifespan=_INFINITE,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=_INFINITE,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+@dataclass(frozen=True)
+class ObstacleRecording:
+    """A recorded obstacle track: one position per received TransformStamped message.
+
+    Occluded frames are simply absent (the stamps have gaps). Samples are sorted by header
+    stamp; messages with a non-finite translation are dropped.
+
+    Attributes:
+        topic: The topic the track was read from.
+        frame_id: ``header.frame_id`` of the messages (the frame of ``positions``).
+        stamps_s: (N,) header stamps, s (the time each position was measured).
+        log_stamps_s: (N,) times the bag recorder received the messages, s.
+        positions: (N, 3) translations, m.
+    """
+
+    topic: str
+    frame_id: str
+    stamps_s: np.ndarray
+    log_stamps_s: np.ndarray
+    positions: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last header stamp, s."""
+        return float(self.stamps_s[-1] - self.stamps_s[0])
+
+    def __len__(self) -> int:
+        return int(self.stamps_s.shape[0])
+
+
+def _open_reader(path: str | Path) -> Reader:
+    """Open a rosbag2 folder or a single .mcap file; raise BadInputError on any failure."""
+    path = Path(path)
+    if not path.exists():
+        raise BadInputError(f'bag not found: {path} does not exist')
+    if path.is_dir():
+        if not (path / 'metadata.yaml').is_file():
+            mcaps = sorted(p.name for p in path.glob('*.mcap'))
+            hint = f' (pass the .mcap file itself: {mcaps[0]})' if mcaps else ''
+            raise BadInputError(f'not a rosbag2 bag: {path} has no metadata.yaml{hint}')
+    elif path.suffix != '.mcap':
+        raise BadInputError(
+            f'not a bag: {path} is neither a rosbag2 folder nor a .mcap file')
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as err:  # rosbags raises many types for damaged files
+        raise BadInputError(
+            f'cannot read bag {path}: unreadable, truncated or corrupted '
+            f'({one_line(err)})') from None
+    return reader
+
+
+def _close_quietly(reader: Reader) -> None:
+    """Close a reader, ignoring errors from a damaged file (already reported)."""
+    with contextlib.suppress(Exception):
+        reader.close()
+
+
+def _topics_text(topics: dict[str, str]) -> str:
+    """Format a topic -> type mapping for an error message."""
+    if not topics:
+        return 'the bag has no topics'
+    return 'topics in the bag: ' + ', '.join(f'{t} [{m}]' for t, m in sorted(topics.items()))
+
+
+def list_topics(path: str | Path) -> dict[str, str]:
+    """List a bag's topics.
+
+    Args:
+        path: A rosbag2 folder or a single ``.mcap`` file.
+
+    Returns:
+        topic name -> message type (e.g. ``'geometry_msgs/msg/TransformStamped'``).
+
+    Raises:
+        BadInputError: The path is missing or not a readable bag.
+    """
+    reader = _open_reader(path)
+    try:
+        return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        _close_quietly(reader)
+
+
+def _choose_topic(topics: dict[str, str], topic: str | None, path: Path) -> str:
+    """Pick the obstacle topic (see read_obstacle_recording); raise BadInputError."""
+    if topic is not None:
+        if topic not in topics:
+            raise BadInputError(
+                f'topic {topic} not in bag {path}; {_topics_text(topics)}')
+        if topics[topic] != TRANSFORM_STAMPED:
+            raise BadInputError(
+                f'topic {topic} in bag {path} has type {topics[topic]}, '
+                f'expected {TRANSFORM_STAMPED}')
+        return topic
+    candidates = sorted(t for t, m in topics.items() if m == TRANSFORM_STAMPED)
+    if not candidates:
+        raise BadInputError(
+            f'no {TRANSFORM_STAMPED} topic in bag {path}; {_topics_text(topics)}')
+    if len(candidates) == 1:
+        return candidates[0]
+    if DEFAULT_OBSTACLE_TOPIC in candidates:
+        return DEFAULT_OBSTACLE_TOPIC
+    raise BadInputError(
+        f'bag {path} has several {TRANSFORM_STAMPED} topics ({", ".join(candidates)}); '
+        'name the obstacle topic')
+
+
+def read_obstacle_recording(path: str | Path, topic: str | None = None) -> ObstacleRecording:
+    """Read an obstacle track (TransformStamped translations) from a bag.
+
+    Args:
+        path: A rosbag2 folder (``metadata.yaml`` + storage file) or a single ``.mcap``.
+        topic: The obstacle topic. ``None``: the bag's only TransformStamped topic, or
+            ``/vicon/box/box`` if there are several.
+
+    Returns:
+        The track, sorted by header stamp. If every header stamp is zero (a publisher
+        that does not stamp), the receive times are used as stamps.
+
+    Raises:
+        BadInputError: One line naming the problem: missing path; not a bag (no
+            metadata.yaml, not an .mcap, unreadable, truncated or corrupted); no
+            TransformStamped topic or the asked topic absent (the message lists the
+            topics present); the asked topic of another type; no usable message; the
+            messages use more than one ``header.frame_id``.
+    """
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        chosen = _choose_topic(topics, topic, path)
+        connections = [c for c in reader.connections if c.topic == chosen]
+        stamps: list[int] = []
+        logs: list[int] = []
+        xyz: list[tuple[float, float, float]] = []
+        frames: set[str] = set()
+        try:
+            for _, log_ns, raw in reader.messages(connections=connections):
+                msg: Any = _TYPESTORE.deserialize_cdr(raw, TRANSFORM_STAMPED)
+                t = msg.transform.translation
+                stamps.append(int(msg.header.stamp.sec) * 1_000_000_000
+                              + int(msg.header.stamp.nanosec))
+                logs.append(int(log_ns))
+                xyz.append((float(t.x), float(t.y), float(t.z)))
+                frames.add(str(msg.header.frame_id))
+        except Exception as err:  # truncated chunks, bad CDR, ...
+            raise BadInputError(
+                f'cannot read topic {chosen} from bag {path}: truncated or corrupted '
+                f'({one_line(err)})') from None
+    finally:
+        _close_quietly(reader)
+
+    expected = sum(c.msgcount for c in connections)
+    if expected and len(stamps) != expected:  # rosbags writes no chunk CRCs: count instead
+        raise BadInputError(
+            f'cannot read topic {chosen} from bag {path}: corrupted (read {len(stamps)} of '
+            f'{expected} indexed messages)')
+    if not stamps:
+        raise BadInputError(f'topic {chosen} in bag {path} has no messages')
+    if len(frames) > 1:
+        raise BadInputError(
+            f'topic {chosen} in bag {path} mixes frames {sorted(frames)}; '
+            'expected one header.frame_id')
+    stamps_ns = np.asarray(stamps, dtype=np.int64)
+    logs_ns = np.asarray(logs, dtype=np.int64)
+    positions = np.asarray(xyz, dtype=float).reshape(-1, 3)
+    if not stamps_ns.any():
+        stamps_ns = logs_ns.copy()
+    keep = np.isfinite(positions).all(axis=1)
+    if not keep.any():
+        raise BadInputError(f'topic {chosen} in bag {path} has no finite positions')
+    order = np.argsort(stamps_ns[keep], kind='stable')
+    stamps_ns = stamps_ns[keep][order]
+    logs_ns = logs_ns[keep][order]
+    positions = positions[keep][order]
+    # float64 seconds since 1970 resolve ~0.2 us, ample for 100 Hz tracking.
+    return ObstacleRecording(
+        topic=chosen,
+        frame_id=frames.pop(),
+        stamps_s=stamps_ns.astype(np.float64) * 1e-9,
+        log_stamps_s=logs_ns.astype(np.float64) * 1e-9,
+        positions=positions,
+    )
+
+
+class ResultBagWriter:
+    """Write a rosbag2 MCAP folder: metadata.yaml (version 9) + one zstd-chunked .mcap.
+
+    Messages are CDR-serialized ``rosbags`` typestore objects (ROS 2 Jazzy definitions,
+    whose message definitions and type hashes go into the file, so ``ros2 bag``, the
+    ``mcap`` CLI and Foxglove decode them). A latched topic is recorded with offered QoS
+    durability ``transient_local`` (depth 1), so ``ros2 bag play`` re-publishes it latched,
+    as ``/robot_description`` must be.
+
+    Use as a context manager; the bag is closed (metadata written) on exit, also when the
+    block raises, so what was written stays readable.
+
+    Example:
+        >>> with ResultBagWriter(out / 'result') as bag:          # doctest: +SKIP
+        ...     bag.add_topic('/robot_description', 'std_msgs/msg/String', latched=True)
+        ...     bag.write('/robot_description', t0_ns, bag.message(
+        ...         'std_msgs/msg/String', data=urdf_text))
+    """
+
+    def __init__(self, folder: str | Path, compress: bool = True) -> None:
+        folder = Path(folder)
+        if folder.exists():
+            if not folder.is_dir() or any(folder.iterdir()):
+                raise BadInputError(
+                    f'refusing to write a bag into {folder}: it exists and is not an '
+                    'empty folder')
+            folder.rmdir()  # rosbags creates the folder itself
+        self._folder = folder
+        self._writer = Writer(folder, version=ROSBAG2_VERSION,
+                              storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        try:
+            self._writer.open()
+        except Exception as err:
+            raise BadInputError(f'cannot create bag {folder}: {one_line(err)}') from None
+        self._connections: dict[str, Connection] = {}
+        self._closed = False
+
+    @property
+    def folder(self) -> Path:
+        """The bag folder being written."""
+        return self._folder
+
+    @property
+    def typestore(self) -> Any:
+        """The rosbags type store, ROS 2 Jazzy, whose message classes this bag writes."""
+        return _TYPESTORE
+
+    @property
+    def closed(self) -> bool:
+        """True once the bag is closed."""
+        return self._closed
+
+    def add_topic(self, topic: str, msgtype: str, latched: bool = False) -> None:
+        """Register a topic before writing to it.
+
+        Args:
+            topic: Topic name, e.g. ``'/joint_states'``.
+            msgtype: Full message type, e.g. ``'sensor_msgs/msg/JointState'``.
+            latched: Record offered QoS durability ``transient_local`` (depth 1).
+
+        Raises:
+            BadInputError: The bag is closed, the topic already exists, or the message
+                type is unknown to the typestore.
+        """
+        self._check_open()
+        if topic in self._connections:
+            raise BadInputError(f'topic {topic} was already added to bag {self._folder}')
+        if msgtype not in _TYPESTORE.types:
+            raise BadInputError(f'unknown message type {msgtype!r} for topic {topic}')
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=_TYPESTORE, offered_qos_profiles=[_qos(latched)])
+
+    def write(self, topic: str, stamp_ns: int, message: Any) -> None:
+        """Serialize (CDR) and write one message.
+
+        Args:
+            topic: A topic registered with :meth:`add_topic`.
+            stamp_ns: Bag (log) time of the message, ns since the epoch.
+            message: A typestore message object of the topic's type.
+
+        Raises:
+            BadInputError: The bag is closed, the topic unknown, or the message of
+                another type.
+        """
+        self._check_open()
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise BadInputError(
+                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
+        msgtype = getattr(message, '__msgtype__', type(message).__name__)
+        if msgtype != conn.msgtype:
+            raise BadInputError(
+                f'message of type {msgtype} written to topic {topic} of type {conn.msgtype}')
+        data = _TYPESTORE.serialize_cdr(message, conn.msgtype)
+        self._writer.write(conn, int(stamp_ns), data)
+
+    def write_raw(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        """Write one message that is already CDR-serialized, untouched.
+
+        For a recorder that receives serialized messages (an rclpy subscription with
+        ``raw=True``): the bytes, encapsulation header included, go into the bag as they
+        came.
+
+        Args:
+            topic: A topic registered with :meth:`add_topic`.
+            stamp_ns: Bag (log) time of the message, ns since the epoch.
+            data: The CDR bytes of one message of the topic's type.
+
+        Raises:
+            BadInputError: The bag is closed or the topic unknown.
+        """
+        self._check_open()
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise BadInputError(
+                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
+        self._writer.write(conn, int(stamp_ns), bytes(data))
+
+    def message(self, msgtype: str, **fields: Any) -> Any:
+        """Construct a typestore message; omitted fields take ROS defaults (0, '', []).
+
+        Nested messages may be given as dicts (and sequences of messages as lists of
+        dicts); numeric arrays as any sequence (converted to numpy of the field's dtype).
+
+        Args:
+            msgtype: Full message type, e.g. ``'geometry_msgs/msg/TransformStamped'``.
+            **fields: Field values by name.
+
+        Returns:
+            The message object.
+
+        Raises:
+            BadInputError: Unknown type or field name.
+        """
+        return build_message(msgtype, fields)
+
+    def write_transform(self, topic: str, log_ns: int, stamp_ns: int, translation: Any,
+                        rotation: Any = (0.0, 0.0, 0.0, 1.0), frame_id: str = 'world',
+                        child_frame_id: str = 'vicon/box/box') -> None:
+        """Write one ``geometry_msgs/TransformStamped`` (a mocap sample, vicon_bridge style).
+
+        Args:
+            topic: A topic added with that type.
+            log_ns: Bag (receive) time, ns.
+            stamp_ns: Header stamp, ns.
+            translation: (x, y, z) in m.
+            rotation: Quaternion (x, y, z, w).
+            frame_id: Header frame.
+            child_frame_id: The tracked body's frame.
+        """
+        x, y, z = (float(c) for c in translation)
+        qx, qy, qz, qw = (float(c) for c in rotation)
+        self.write(topic, int(log_ns), self.message(
+            TRANSFORM_STAMPED, header={'stamp': stamp_fields(int(stamp_ns)), 'frame_id': frame_id},
+            child_frame_id=child_frame_id,
+            transform={'translation': {'x': x, 'y': y, 'z': z},
+                       'rotation': {'x': qx, 'y': qy, 'z': qz, 'w': qw}}))
+
+    def flush(self) -> None:
+        """Put every message written so far on disk as complete MCAP chunks.
+
+        A recorder calls this about once a second: if it is then killed (SIGKILL, power
+        loss) before :meth:`close`, the file lacks only its summary and metadata.yaml, and
+        ``cbf_safety bag-repair`` recovers every flushed message. (rosbags keeps the pending
+        chunk in memory; closing it early is what its own writer does when a chunk is full.)
+        """
+        self._check_open()
+        storage = getattr(self._writer, 'storage', None)
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is not None and getattr(chunk, 'msgs', None):
+            storage.close_chunk()
+        stream = getattr(storage, 'bio', None)
+        if stream is not None:
+            stream.flush()
+            os.fsync(stream.fileno())
+
+    def close(self) -> None:
+        """Finish the bag (write the MCAP summary and metadata.yaml); idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BadInputError(f'bag {self._folder} is already closed')
+
+    def __enter__(self) -> ResultBagWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+_NUMPY_DTYPES = {
+    'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'octet': np.uint8,
+    'int8': np.int8, 'uint8': np.uint8, 'int16': np.int16, 'uint16': np.uint16,
+    'int32': np.int32, 'uint32': np.uint32, 'int64': np.int64, 'uint64': np.uint64,
+    'float32': np.float32, 'float64': np.float64,
+}
+_NODE_BASE, _NODE_NAME, _NODE_ARRAY, _NODE_SEQUENCE = 1, 2, 3, 4  # rosbags Nodetype values
+
+
+def _default_value(desc: tuple[Any, Any]) -> Any:
+    """Return the ROS default of a field described by a rosbags field descriptor."""
+    kind, rest = desc
+    kind = int(kind)
+    if kind == _NODE_BASE:
+        base = rest[0]
+        if base == 'string' or base == 'wstring':
+            return ''
+        if base == 'bool':
+            return False
+        return 0.0 if base.startswith('float') else 0
+    if kind == _NODE_NAME:
+        return build_message(rest, {})
+    sub, length = rest
+    count = length if kind == _NODE_ARRAY else 0
+    return _sequence_value(sub, [_default_value(sub) for _ in range(count)])
+
+
+def _sequence_value(sub: tuple[Any, Any], items: Any) -> Any:
+    """Convert items for an array/sequence field: numpy for numbers, list otherwise."""
+    kind, rest = sub
+    if int(kind) == _NODE_BASE and rest[0] in _NUMPY_DTYPES:
+        return np.asarray(items, dtype=_NUMPY_DTYPES[rest[0]]).reshape(-1)
+    if int(kind) == _NODE_NAME:
+        return [build_message(rest, x) if isinstance(x, dict) else x for x in items]
+    return list(items)
+
+
+def build_message(msgtype: str, fields: dict[str, Any]) -> Any:
+    """Construct a typestore message, filling omitted fields with ROS defaults.
+
+    Args:
+        msgtype: Full message type.
+        fields: Field values; nested messages may be dicts.
+
+    Returns:
+        The message object (ROS 2 Jazzy typestore class).
+
+    Raises:
+        BadInputError: Unknown type or field name.
+    """
+    try:
+        cls = _TYPESTORE.types[msgtype]
+        _, fielddefs = _TYPESTORE.fielddefs[msgtype]
+    except KeyError:
+        raise BadInputError(f'unknown message type {msgtype!r}') from None
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise BadInputError(f'{msgtype} has no field(s) {", ".join(unknown)}')
+    values: dict[str, Any] = {}
+    for name, desc in fielddefs:
+        if name not in fields:
+            values[name] = _default_value(desc)
+            continue
+        value = fields[name]
+        kind = int(desc[0])
+        if kind == _NODE_NAME and isinstance(value, dict):
+            value = build_message(desc[1], value)
+        elif kind in (_NODE_ARRAY, _NODE_SEQUENCE):
+            value = _sequence_value(desc[1][0], value)
+        values[name] = value
+    return cls(**values)
+
+
+def stamp_fields(stamp_ns: int) -> dict[str, int]:
+    """Split ns since the epoch into ``builtin_interfaces/Time`` fields (sec, nanosec)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return {'sec': sec, 'nanosec': nanosec}

@@ -1,0 +1,345 @@
+"""The experiment of Section VII in simulated time: tracker → predictor → filter → delayed robot.
+
+The same core classes the nodes wrap are stepped here on one clock, at the control rate, over
+a recorded obstacle motion: deterministic and as fast as it computes. Per cycle at time t:
+
+1. every mocap sample received by t goes through the :class:`ObstacleTracker`;
+2. the robot reports q_cur(t) = q_cmd(t − τ) (:class:`DelayLineRobot`);
+3. the :class:`DelayPredictor` predicts the robot and the obstacle at t + τ, when a command
+   sent now takes effect (without it, the measured robot and the newest estimate are used);
+4. the :class:`LineTask` gives u_des at that state and the :class:`ArmSafetyFilter` the
+   command, or the strongest stop when the obstacle estimate is older than the timeout;
+5. the command goes to the robot and the predictor's command history.
+
+Distances for the report use the robot's *actual* (delayed) joint positions and the obstacle
+positions *as recorded* (linearly interpolated across occluded frames), not the estimates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig
+from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
+from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.inverse_kinematics import solve_pose
+from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
+from cbf_safety.core.obstacle_states import ObstacleStates
+from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
+from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
+from cbf_safety.core.simulated_robot import DelayLineRobot
+from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
+from cbf_safety.core.validation import fields_nonnegative
+
+#: Control points covering the CR-15iA-like arm's links: (name, frame, radius m).
+DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10),
+                          ('wrist', 0.10), ('flange', 0.08))
+
+STALE_CODE = STATUS_CODES['stale']
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything the experiment needs besides the recording.
+
+    Attributes:
+        robot_description: URDF path; empty for the bundled CR-15iA-like arm.
+        control_points: control-point spheres on the links.
+        task_frame: frame that tracks the line (flange side).
+        start_guess: (n,) joint guess from which the start pose on line_start is solved, rad.
+        filter: the eq. (18) filter's parameters.
+        task: the line task's parameters.
+        tracker: the obstacle tracker's parameters.
+        delay_s: command delay τ of the robot, s.
+        use_predictor: compensate the delay (Section VII-B); False is the ablation.
+        predict_acceleration: extrapolate the obstacle with ½aτ² too (else constant velocity).
+        obstacle_timeout_s: older obstacle estimates stop the robot, s.
+    """
+
+    robot_description: str = ''
+    control_points: tuple[ControlPoint, ...] = field(default_factory=lambda: tuple(
+        ControlPoint(name, name, np.zeros(3), radius) for name, radius in DEFAULT_CONTROL_POINTS))
+    task_frame: str = 'tool0'
+    start_guess: tuple[float, ...] = (-0.46, 0.3, -0.3, 0.0, -1.3, 0.0)
+    filter: ArmSafetyFilterConfig = field(default_factory=ArmSafetyFilterConfig)
+    task: LineTaskConfig = field(default_factory=LineTaskConfig)
+    tracker: ObstacleTrackerConfig = field(default_factory=ObstacleTrackerConfig)
+    delay_s: float = 0.1
+    use_predictor: bool = True
+    predict_acceleration: bool = True
+    obstacle_timeout_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
+
+    def supervisor(self) -> SupervisorConfig:
+        """Return the per-cycle supervisor's configuration.
+
+        Without the predictor the filter does not know of the delay: its inputs refer to
+        now (τ = 0 for it), while the robot still lags its commands by τ.
+        """
+        return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
+                                obstacle_timeout_s=self.obstacle_timeout_s,
+                                robot_delay_s=self.delay_s)
+
+    def robot(self) -> RobotModel:
+        """Load the robot model with the control points and the task frame."""
+        path = self.robot_description or bundled_urdf_path('fanuc_cr15ia_like')
+        return RobotModel(path, self.control_points, self.task_frame)
+
+
+@dataclass(frozen=True)
+class LoopFaults:
+    """Faults injected into the offline loop's input timeline (deterministic fault tests).
+
+    Times are seconds from the recording's first sample.
+
+    Attributes:
+        joint_state_gaps: (start, end) windows of a dead driver: no measured or predicted
+            joint state and so no nominal acceleration reaches the supervisor, and no
+            command reaches the robot, which holds.
+        robot_restarts: (time, offset) pairs: at that time the robot stands ``offset`` (n,)
+            rad from where it was, at rest, and follows new commands from there (a
+            restarted, re-homed controller).
+        command_publishers: (start, end, count): another node publishes on the command
+            topic; the supervisor is told ``count`` publishers in that window.
+        cycle_times_s: the control cycles' times, instead of the nominal grid (jitter).
+    """
+
+    joint_state_gaps: tuple[tuple[float, float], ...] = ()
+    robot_restarts: tuple[tuple[float, tuple[float, ...]], ...] = ()
+    command_publishers: tuple[tuple[float, float, int], ...] = ()
+    cycle_times_s: tuple[float, ...] | None = None
+
+
+def _inside(windows: tuple[tuple[float, float], ...], t: float) -> bool:
+    return any(start <= t < end for start, end in windows)
+
+
+@dataclass
+class ClosedLoopLog:
+    """Per-cycle record of a closed-loop run (k control points, n joints, SI units)."""
+
+    t: np.ndarray                 # (c,) cycle times, s (recording clock)
+    q_cmd: np.ndarray             # (c, n) commands sent at t
+    v_cmd: np.ndarray             # (c, n)
+    q_actual: np.ndarray          # (c, n) robot position at t, q_cmd(t − τ)
+    v_actual: np.ndarray          # (c, n) robot velocity at t
+    barrier: np.ndarray           # (c, k) h per control point (filter's view, margin included)
+    distance_actual: np.ndarray   # (c, k) surface distance, actual robot vs recorded obstacle
+    status: np.ndarray            # (c,) supervisor.STATUS_CODES of each cycle's decision
+    solve_us: np.ndarray          # (c,) QP solve time, µs (NaN when no QP ran)
+    step_us: np.ndarray           # (c,) whole filter step, µs
+    flange_cmd: np.ndarray        # (c, 3) task-frame position of the command, m
+    flange_actual: np.ndarray     # (c, 3) task-frame position of the robot, m
+    reference: np.ndarray         # (c, 3) the line task's reference point, m
+    u_des: np.ndarray             # (c, 6) desired task acceleration
+    obstacle_recorded: np.ndarray  # (c, 3) recorded obstacle position at t, m
+    obstacle_estimate: np.ndarray  # (c, 3) tracker estimate used (NaN when stale), m
+    obstacle_velocity: np.ndarray  # (c, 3) its velocity, m/s
+    obstacle_acceleration: np.ndarray  # (c, 3) its acceleration, m/s²
+    obstacle_predicted: np.ndarray  # (c, 3) the position the filter used, m
+    estimate_stamp: np.ndarray    # (c,) stamp of the estimate used (NaN when stale), s
+    progress_m: float = 0.0       # path length the line task covered, m
+    nominal_path_m: float = 0.0   # path length it would have covered unhindered, m
+    line_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (c,) m
+    joint_names: list[str] = field(default_factory=list)
+    control_point_names: list[str] = field(default_factory=list)
+    rejected_samples: dict[str, int] = field(default_factory=dict)
+    reanchored: int = 0           # re-anchorings of the command chain to the robot
+
+    @property
+    def cycles(self) -> int:
+        """Number of control cycles."""
+        return int(self.t.shape[0])
+
+
+def _interpolate(stamps: np.ndarray, positions: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, stamps, positions[:, i]) for i in range(3)])
+
+
+def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s: np.ndarray,
+                    positions: np.ndarray, obstacle_name: str = 'obstacle',
+                    progress: Callable[[int, int], None] | None = None,
+                    faults: LoopFaults | None = None) -> ClosedLoopLog:
+    """Run the experiment over one recorded obstacle.
+
+    Args:
+        config: the experiment's parameters.
+        stamps_s: (N,) header stamps of the mocap samples, s.
+        log_stamps_s: (N,) times the samples were received, s.
+        positions: (N, 3) recorded obstacle positions, m.
+        obstacle_name: name of the obstacle (for the tracker).
+        progress: called as progress(cycle, cycles) every 250 cycles.
+        faults: faults to inject (see :class:`LoopFaults`); none by default.
+    """
+    stamps_s = np.asarray(stamps_s, dtype=float)
+    log_stamps_s = np.asarray(log_stamps_s, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    if stamps_s.shape[0] < 2:
+        raise ConfigError('the recording needs at least two obstacle samples')
+    fcfg = config.filter
+    period = fcfg.period_s
+    robot = config.robot()
+    q0 = solve_pose(robot, config.task.line_start, FLANGE_DOWN, np.array(config.start_guess))
+    safety = ArmSafetyFilter(robot, fcfg, q0)
+    supervisor = CycleSupervisor(safety, config.supervisor())
+    lookahead = supervisor.config.delay_s
+    estimate = None
+    u_des = np.zeros(6)
+    task = LineTask(config.task, FLANGE_DOWN)
+    tracker = ObstacleTracker(config.tracker, [obstacle_name])
+    delay = float(config.delay_s)
+    t0, t_end = float(stamps_s[0]), float(stamps_s[-1])
+    faults = faults or LoopFaults()
+    if faults.cycle_times_s is not None:
+        times = t0 + np.asarray(faults.cycle_times_s, dtype=float)
+        if times.ndim != 1 or times.size < 1 or np.any(np.diff(times) <= 0.0):
+            raise ConfigError('cycle_times_s must be increasing')
+    else:
+        times = t0 + period * np.arange(int(np.floor((t_end - t0) / period)) + 1)
+    restarts = sorted(faults.robot_restarts)
+    # The command histories must hold every command of the delay: the shortest cycle counts.
+    max_rate_hz = 1.0 / min(period, float(np.min(np.diff(times), initial=period)))
+    predictor = DelayPredictor(pipeline_config(delay, config.predict_acceleration), robot.n,
+                               max_rate_hz=max_rate_hz)
+    plant = DelayLineRobot(delay, q0, max_rate_hz=max_rate_hz)
+
+    order = np.argsort(log_stamps_s, kind='stable')
+    c, n, k = times.shape[0], robot.n, len(robot.control_points)
+    nan3 = np.full((c, 3), np.nan)
+    log = ClosedLoopLog(
+        t=times, q_cmd=np.zeros((c, n)), v_cmd=np.zeros((c, n)), q_actual=np.zeros((c, n)),
+        v_actual=np.zeros((c, n)), barrier=np.full((c, k), np.nan),
+        distance_actual=np.zeros((c, k)),
+        status=np.zeros(c, dtype=np.int8), solve_us=np.full(c, np.nan), step_us=np.zeros(c),
+        flange_cmd=np.zeros((c, 3)), flange_actual=np.zeros((c, 3)),
+        reference=np.zeros((c, 3)), u_des=np.zeros((c, 6)),
+        obstacle_recorded=_interpolate(stamps_s, positions, times),
+        obstacle_estimate=nan3.copy(), obstacle_velocity=nan3.copy(),
+        obstacle_acceleration=nan3.copy(), obstacle_predicted=nan3.copy(),
+        estimate_stamp=np.full(c, np.nan), line_deviation=np.zeros(c),
+        joint_names=list(robot.joint_names),
+        control_point_names=[p.name for p in robot.control_points])
+    radii = np.array([p.radius for p in robot.control_points]) + fcfg.obstacle_radius
+
+    next_sample = 0
+    published = -np.inf  # newest sample stamp the tracker has reported
+    for i, t in enumerate(times):
+        first = next_sample
+        while next_sample < order.shape[0] and log_stamps_s[order[next_sample]] <= t + 1e-9:
+            j = order[next_sample]
+            tracker.add_sample(obstacle_name, float(stamps_s[j]), positions[j], now_s=t)
+            next_sample += 1
+        # The tracker node publishes after each sample it takes in (accepted or a candidate),
+        # the predictor node predicts it to now + τ: here both at the cycle's t. Without a
+        # new sample the report's newest stamp cannot advance: nothing to publish.
+        report = tracker.report(t) if next_sample > first else None
+        if report is not None and report.names and report.stamp_s > published:
+            published = report.stamp_s
+            if config.use_predictor:
+                p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
+                                                     report.velocities, report.accelerations,
+                                                     t + delay)
+                supervisor.on_obstacles(ObstacleStates(t + delay, report.names, p, v, a))
+            else:
+                supervisor.on_obstacles(report)
+            estimate = tracker.estimate(obstacle_name, t)
+
+        while restarts and restarts[0][0] <= t - t0:
+            _, offset = restarts.pop(0)
+            q_now = plant.state(t)[0]
+            plant = DelayLineRobot(delay, q_now + np.asarray(offset, dtype=float),
+                                   max_rate_hz=max_rate_hz)
+        for start, end, count in faults.command_publishers:
+            if start <= t - t0 < end:
+                supervisor.on_command_publishers(count)
+                break
+        else:
+            supervisor.on_command_publishers(1)
+
+        q_meas, v_meas = plant.state(t)
+        if not _inside(faults.joint_state_gaps, t - t0):
+            supervisor.on_measured(t, q_meas)
+            if config.use_predictor:
+                q_plan, v_plan = predictor.predict_robot(t, q_meas, v_meas)
+            else:
+                q_plan, v_plan = q_meas, v_meas
+            plan_stamp = t + lookahead
+            supervisor.on_plan(plan_stamp, q_plan, v_plan)
+            snap = robot.snapshot_reused(q_plan, v_plan)
+            twist = snap.task_jacobian @ v_plan
+            u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],
+                                twist[3:])
+            supervisor.on_nominal(plan_stamp, u_des)
+        log.reference[i] = task.reference()[0]
+        log.u_des[i] = u_des
+
+        decision = supervisor.cycle(t)
+        assert decision is not None and decision.command is not None
+        command = decision.command
+        log.status[i] = STATUS_CODES[decision.status]
+        log.reanchored += decision.reanchored
+        if decision.status in ('optimal', 'relaxed', 'stop'):
+            log.solve_us[i] = command.result.solve_time_s * 1e6
+            log.barrier[i] = command.barrier
+            if estimate is not None:
+                log.obstacle_estimate[i] = estimate.position
+                log.obstacle_velocity[i] = estimate.velocity
+                log.obstacle_acceleration[i] = estimate.acceleration
+                log.estimate_stamp[i] = estimate.stamp_s
+            if decision.obstacles.count:
+                log.obstacle_predicted[i] = decision.obstacles.positions[0]
+        log.step_us[i] = command.step_time_s * 1e6
+        predictor.record_command(t, command.q, command.v)
+        if not _inside(faults.joint_state_gaps, t - t0):  # a dead driver hears nothing
+            plant.command(t, command.q, command.v)
+        log.q_cmd[i], log.v_cmd[i], log.q_actual[i] = command.q, command.v, q_meas
+        log.v_actual[i] = v_meas
+
+        # Positions only (no Jacobians) for the report: the command's flange, the measured arm.
+        log.flange_cmd[i] = robot.positions(command.q)[1]
+        points, flange = robot.positions(q_meas)
+        log.flange_actual[i] = flange
+        log.line_deviation[i] = task.line_distance(flange)
+        centre = np.linalg.norm(points - log.obstacle_recorded[i], axis=1)
+        log.distance_actual[i] = centre - radii
+        if progress is not None and (i % 250 == 0 or i == c - 1):
+            progress(i + 1, c)
+
+    log.progress_m = task.progress_m
+    log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
+    log.rejected_samples = dict(tracker.rejected)
+    return log
+
+
+def summarize(log: ClosedLoopLog, gamma: float) -> dict:
+    """Return the summary.json content of docs/INTERFACES.md for one run (SI units)."""
+    def stats(values: np.ndarray) -> dict[str, float | None]:
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            return {'median': None, 'p99': None, 'max': None}
+        return {'median': float(np.median(values)), 'p99': float(np.percentile(values, 99)),
+                'max': float(np.max(values))}
+
+    min_distance = log.distance_actual.min(axis=1)
+    finite_barrier = log.barrier[np.isfinite(log.barrier)]
+    infeasible = np.isin(log.status, (STATUS_CODES['relaxed'], STATUS_CODES['stop']))
+    return {
+        'gamma': float(gamma),
+        'duration_s': float(log.t[-1] - log.t[0]) if log.cycles else 0.0,
+        'cycles': log.cycles,
+        'min_distance_m': float(min_distance.min()),
+        'min_barrier': float(finite_barrier.min()) if finite_barrier.size else None,
+        'collision_samples': int(np.count_nonzero(min_distance < 0.0)),
+        'infeasible_cycles': int(np.count_nonzero(infeasible)),
+        'fallback_cycles': int(np.count_nonzero(log.status != 0)),
+        'path_progress': float(min(1.0, log.progress_m / log.nominal_path_m))
+        if log.nominal_path_m > 0 else 0.0,
+        'tracking_rmse_m': float(np.sqrt(np.mean(log.line_deviation ** 2))),
+        'qp_solve_us': stats(log.solve_us),
+        'filter_step_us': stats(log.step_us),
+    }

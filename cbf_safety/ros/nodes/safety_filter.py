@@ -1,0 +1,428 @@
+"""``safety_filter``: the eq. (18) CBF safety filter at the robot's command rate.
+
+The "CBF-based safety optimization" block of Fig. 11 (Section VII). The node is translation
+around the core :class:`~cbf_safety.core.supervisor.CycleSupervisor`, the same object the
+offline replay runs: each input message goes to it (``/predicted/joint_states`` as the plan,
+``/joint_states`` as the measured robot, ``/predicted/obstacle_state``, ``/nominal/accel``,
+and the number of publishers on ``/joint_command``, counted at 10 Hz), and a timer at
+``rate`` on the node clock (``use_sim_time`` honoured) asks it for the cycle's decision:
+the QP of eq. (18), or a brake when inputs are stale (``obstacle_timeout``), an obstacle is
+unconfirmed or conflicting, or another node publishes commands; the chain re-anchored to
+the robot when it lost touch with it. See the supervisor's module for the rules. The
+command goes out on ``/joint_command`` (positions and velocities in URDF order, what
+FANUC's Remote Motion Interface would stream), h per control point on
+``/safety_filter/barrier``.
+
+``/diagnostics`` (10 Hz) summarises the cycles since the last report: level OK (every QP
+optimal), WARN (relaxed QP, stale data, an unconfirmed obstacle, waiting for data) or ERROR
+(the stop fallback, a conflict); key-values ``gamma``, ``min_h`` (smallest h),
+``solve_time_us`` (largest QP solve time), ``active_constraints`` (of the last QP),
+``fallback`` (the worst status), ``<status>_cycles``, ``rate_hz`` and ``late_cycles``
+(cycles more than 1.5 periods after the previous one), both on the node clock,
+``step_time_us`` (largest whole filter step), ``reanchored``, ``command_publishers`` and
+``qp_solver`` (the solver that runs). ``/safety_filter/markers`` (10 Hz) shows the
+control-point spheres coloured by h, the obstacle now and the predicted obstacle the filter
+used.
+
+With ``input_log`` set, every input and cycle call the supervisor sees is written to that
+file as JSON lines (:func:`cbf_safety.core.supervisor.replay_journal` reproduces the run's
+commands from it exactly).
+
+``/safety_filter/timing`` (``sensor_msgs/TimeReference``, one per command, published right
+after it) says which obstacle data each command used: ``header.stamp`` is the command's own
+stamp (that of the ``/joint_command`` just sent, the start of the cycle on the node clock),
+``time_ref`` the ``header.stamp`` of the motion-capture sample behind the obstacle estimate
+the cycle used, ``source`` ``'mocap'``. ``time_ref`` is 0 with ``source`` ``'none'`` for a
+cycle that used no estimate (stale data), ``'unknown'`` while the sample of the estimate in
+use has not been found (its ``/obstacle/state`` not yet received). The delay predictor
+stamps its prediction with the time it refers to (t + τ), so the sample is found through
+the tracker's ``/obstacle/state`` (stamped with the sample's time), which the node also
+subscribes to for this: the prediction carries the tracker's acceleration over unchanged
+(its velocity, under constant-velocity prediction), which identifies the estimate it was
+made from. ``cbf_safety bench`` measures the mocap-to-command latency and the missed
+deadlines from this topic.
+
+``gamma`` and the other filter parameters not marked read-only can be set while running;
+a value the core refuses is refused with its reason and the old value kept.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import AccelStamped
+from rclpy.duration import Duration
+from sensor_msgs.msg import JointState, TimeReference
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
+from cbf_safety.core.errors import CbfSafetyError, ConfigError
+from cbf_safety.core.errors import one_line
+from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
+from cbf_safety.experiment.parameters import filter_config, supervisor_config
+from cbf_safety.ros import interface
+from cbf_safety.ros.conversions import (diagnostic_status, joint_arrays_or_warn, joint_state_msg,
+                                        now_s, obstacle_states, s_to_stamp, stamp_to_s,
+                                        status_name)
+from cbf_safety.ros.interface import STATE_QOS, WORLD_FRAME
+from cbf_safety.ros.node_parameters import NodeParameters
+from cbf_safety.ros.robot_description import load_robot
+from cbf_safety.ros.spinning import CbfNode, spin_node
+
+NODE = 'safety_filter'
+REPORT_RATE_HZ = 10.0
+"""Rate of /diagnostics and /safety_filter/markers, Hz."""
+
+SOURCE_HISTORY = 32
+"""Tracker estimates kept to find the sample behind a prediction (0.32 s of 100 Hz mocap)."""
+
+MotionKey = tuple[tuple[float, ...], tuple[float, ...]]
+"""Velocities and accelerations of an obstacle message, flattened (see :func:`motion_key`)."""
+
+
+def motion_key(msg: MultiDOFJointTrajectory) -> MotionKey:
+    """Return the velocities and accelerations of an obstacle message as flat float tuples."""
+    point = msg.points[0]
+    return (tuple(c for t in point.velocities for c in (t.linear.x, t.linear.y, t.linear.z)),
+            tuple(c for t in point.accelerations
+                  for c in (t.linear.x, t.linear.y, t.linear.z)))
+
+
+def made_from(prediction: MotionKey, estimate: MotionKey) -> bool:
+    """Return True when a ``/predicted/obstacle_state`` was predicted from this estimate.
+
+    The predictor passes the acceleration through unchanged (constant acceleration:
+    ``(p + v h + a h²/2, v + a h, a)``) or, under constant velocity, the velocity
+    (``(p + v h, v, 0)``); doubles cross DDS bit for bit, so equality identifies the estimate.
+    """
+    velocity, acceleration = prediction
+    return ((acceleration == estimate[1] and any(acceleration))
+            or velocity == estimate[0])
+
+
+H_GREEN_M = 0.3
+"""Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
+
+PUBLISHER_CHECK_PERIOD_S = 0.1
+"""How often the publishers on /joint_command are counted, s."""
+
+_LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
+
+
+class SafetyFilterNode(CbfNode):
+    """Runs the supervisor and eq. (18) at ``rate``; publishes ``/joint_command``."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE)
+        self.params = NodeParameters(self, NODE)
+        values = self.params.values
+        self.robot = load_robot(values['robot_description'], values['control_points'],
+                                values['control_point_radii'], values['task_frame'])
+        self.joint_names = list(self.robot.joint_names)
+        self.point_names = [p.name for p in self.robot.control_points]
+        problem = self._beyond_urdf(values)
+        if problem:
+            raise ConfigError(problem)
+        self.filter = ArmSafetyFilter(self.robot, filter_config(values),
+                                      np.zeros(self.robot.n))
+        self._journal_file = None
+        journal = None
+        if values['input_log']:
+            self._journal_file = open(values['input_log'], 'w', encoding='utf-8')
+            journal = self._write_journal
+        self.supervisor = CycleSupervisor(self.filter, supervisor_config(values), journal)
+        self.params.validator = self._validate
+        self.params.on_change(self._apply)
+        self.delay = float(values['delay'])
+        self.period = 1.0 / float(values['rate'])
+
+        self.last_command: ArmCommand | None = None
+        self.last_status = ''
+        self.used_obstacles: np.ndarray = np.zeros((0, 3))
+        self.used_velocities: np.ndarray = np.zeros((0, 3))
+        self.cycles = 0
+        self._last_cycle: float | None = None
+        self._report = DecisionSummary()
+        self._report_every = max(1, round(float(values['rate']) / REPORT_RATE_HZ))
+
+        self.command_pub = self.create_publisher(JointState, interface.JOINT_COMMAND, STATE_QOS)
+        self.barrier_pub = self.create_publisher(Float64MultiArray, interface.BARRIER,
+                                                 STATE_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, interface.DIAGNOSTICS,
+                                                     STATE_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, interface.MARKERS,
+                                                 STATE_QOS)
+        self.timing_pub = self.create_publisher(TimeReference, interface.TIMING,
+                                                STATE_QOS)
+        # Stamps of the tracker's estimates, to find the sample behind each prediction.
+        self._estimates: deque[tuple[TimeMsg, MotionKey]] = deque(maxlen=SOURCE_HISTORY)
+        self._prediction_key: MotionKey | None = None  # its sample not found yet
+        self.obstacle_sample: TimeMsg | None = None  # stamp of the sample behind obstacles
+        self.create_subscription(MultiDOFJointTrajectory, interface.OBSTACLE_STATE,
+                                 self._on_estimate, STATE_QOS)
+        self.plan_sub = self.create_subscription(JointState, interface.PREDICTED_JOINT_STATES,
+                                                 self._on_plan, STATE_QOS)
+        self.measured_sub = self.create_subscription(JointState, interface.JOINT_STATES,
+                                                     self._on_measured, STATE_QOS)
+        self.obstacles_sub = self.create_subscription(MultiDOFJointTrajectory,
+                                                      interface.PREDICTED_OBSTACLE_STATE,
+                                                      self._on_obstacles, STATE_QOS)
+        self.create_subscription(AccelStamped, interface.NOMINAL_ACCEL, self._on_nominal,
+                                 STATE_QOS)
+        self.create_timer(self.period, self._cycle)
+        self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
+        self.get_logger().info(
+            f'filtering at {1.0 / self.period:g} Hz with {self.filter.qp.solver}, gamma '
+            f'{self.filter.config.gamma:g} 1/s, control points {", ".join(self.point_names)}')
+
+    def _write_journal(self, record: dict[str, Any]) -> None:
+        """Write one input or cycle, with the node-clock time it arrived (``received``, s)."""
+        assert self._journal_file is not None
+        record['received'] = now_s(self)
+        self._journal_file.write(json.dumps(record) + '\n')
+
+    def destroy_node(self) -> None:
+        """Close the input log (if any) with the node."""
+        if self._journal_file is not None:
+            self._journal_file.close()
+            self._journal_file = None
+        super().destroy_node()
+
+    # -- parameters
+
+    def _beyond_urdf(self, values: dict[str, Any]) -> str | None:
+        """Why ``max_joint_velocity`` exceeds the URDF's joint velocity limits, or None."""
+        limit = self.robot.velocity_limit
+        asked = np.broadcast_to(np.asarray(values['max_joint_velocity'], dtype=float),
+                                limit.shape) if len(values['max_joint_velocity']) in (
+                                    1, limit.size) else None
+        if asked is None or not np.all(limit > 0.0):
+            return None  # a wrong length is the filter's to refuse; no URDF limits given
+        over = np.flatnonzero(asked > limit * (1 + 1e-9))
+        if over.size == 0:
+            return None
+        return ('max_joint_velocity exceeds the URDF velocity limit of '
+                + ', '.join(f'{self.joint_names[j]} ({asked[j]:g} > {limit[j]:g} rad/s)'
+                            for j in over))
+
+    def _validate(self, values: dict[str, Any], _changed: set[str]) -> str | None:
+        try:
+            self.filter.check(filter_config(values))
+            supervisor_config(values)
+        except (CbfSafetyError, ValueError) as err:
+            return one_line(err)
+        return self._beyond_urdf(values)
+
+    def _apply(self, values: dict[str, Any], changed: set[str]) -> None:
+        self.filter.configure(filter_config(values))
+        self.supervisor.configure(supervisor_config(values))
+        self.get_logger().info('set ' + ', '.join(f'{name} = {values[name]}'
+                                                  for name in sorted(changed)))
+
+    # -- inputs
+
+    def _on_plan(self, msg: JointState) -> None:
+        joints = joint_arrays_or_warn(self, msg, self.joint_names, self.plan_sub.topic_name)
+        if joints is None:
+            return
+        started = self.supervisor.started
+        self.supervisor.on_plan(stamp_to_s(msg.header.stamp), *joints)
+        if not started:
+            self.get_logger().info('command chain started at the first predicted joint state')
+
+    def _on_measured(self, msg: JointState) -> None:
+        joints = joint_arrays_or_warn(self, msg, self.joint_names,
+                                      self.measured_sub.topic_name)
+        if joints is not None:
+            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
+
+    def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
+        try:
+            states = obstacle_states(msg)
+        except ValueError as err:
+            self.get_logger().warn(f'{self.obstacles_sub.topic_name} ignored: {err}',
+                                   throttle_duration_sec=5.0)
+            return
+        self.supervisor.on_obstacles(states)
+        self._prediction_key = motion_key(msg)
+        self.obstacle_sample = None
+        self._find_sample()
+
+    def _on_estimate(self, msg: MultiDOFJointTrajectory) -> None:
+        """Keep the stamp of a tracker estimate (only for ``/safety_filter/timing``)."""
+        if msg.points:
+            self._estimates.append((msg.header.stamp, motion_key(msg)))
+            if self._prediction_key is not None:
+                self._find_sample()
+
+    def _find_sample(self) -> None:
+        """Set :attr:`obstacle_sample` from the newest estimate the prediction was made from."""
+        key = self._prediction_key
+        assert key is not None
+        for stamp, estimate in reversed(self._estimates):
+            if made_from(key, estimate):
+                self.obstacle_sample = stamp
+                self._prediction_key = None
+                return
+
+    def _on_nominal(self, msg: AccelStamped) -> None:
+        a = msg.accel
+        u = np.array([a.linear.x, a.linear.y, a.linear.z,
+                      a.angular.x, a.angular.y, a.angular.z], dtype=float)
+        if np.all(np.isfinite(u)):
+            self.supervisor.on_nominal(stamp_to_s(msg.header.stamp), u)
+
+    def _count_publishers(self) -> None:
+        topic = self.command_pub.topic_name  # resolved: namespace and remaps
+        count, before = self.count_publishers(topic), self.supervisor.command_publishers
+        if count > 1 and before <= 1:
+            self.get_logger().error(f'{count} publishers on {topic}: braking until this '
+                                    'node is the only one')
+        elif count <= 1 < before:
+            self.get_logger().info(f'this node is the only publisher on {topic} again')
+        self.supervisor.on_command_publishers(count)
+
+    # -- the control cycle
+
+    def _cycle(self) -> None:
+        now = now_s(self)
+        decision = self.supervisor.cycle(now)
+        if decision is None:
+            return  # the clock has not advanced (sim time paused)
+        if self._last_cycle is not None and now - self._last_cycle > 1.5 * self.period:
+            self._report.late += 1
+        self._last_cycle = now
+        if self._report.started is None:
+            self._report.started = now
+        self.cycles += 1
+        self._report.add(decision)
+        command = decision.command
+        if command is None:
+            self.get_logger().info(f'waiting for {self.plan_sub.topic_name}',
+                                   throttle_duration_sec=5.0)
+            self._maybe_report(now)
+            return
+        used = decision.obstacles
+        self.used_obstacles, self.used_velocities = used.positions, used.velocities
+        self.last_command = command
+        command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
+        self.command_pub.publish(command_msg)
+        timing = TimeReference()
+        timing.header.stamp = command_msg.header.stamp
+        if decision.status == 'stale':
+            timing.source = 'none'
+        elif self.obstacle_sample is None:
+            timing.source = 'unknown'
+        else:
+            timing.time_ref, timing.source = self.obstacle_sample, 'mocap'
+        self.timing_pub.publish(timing)
+        barrier = Float64MultiArray()
+        barrier.layout.dim = [MultiArrayDimension(label=','.join(self.point_names),
+                                                  size=len(self.point_names),
+                                                  stride=len(self.point_names))]
+        barrier.data = [float(h) for h in command.barrier]
+        self.barrier_pub.publish(barrier)
+        status = decision.status
+        if decision.reanchored:
+            self.get_logger().warn('command chain re-anchored to the measured robot state')
+        # One call site per severity: rclpy refuses a throttled site changing severity.
+        if status != 'optimal' and STATUS_LEVELS[status] == 2:
+            self.get_logger().error(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+        elif status != 'optimal':
+            self.get_logger().warn(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+        elif self.last_status not in ('', 'optimal'):
+            self.get_logger().info('back to optimal QP solutions', throttle_duration_sec=1.0)
+        self.last_status = status
+        self._maybe_report(now)
+
+    # -- reporting
+
+    def _maybe_report(self, now: float) -> None:
+        if self.cycles % self._report_every:
+            return
+        report, self._report = self._report, DecisionSummary(started=now)
+        elapsed = now - (report.started if report.started is not None else now)
+        command = self.last_command
+        values: dict[str, Any] = {
+            'gamma': float(self.filter.config.gamma),
+            'min_h': report.min_h if math.isfinite(report.min_h) else 'nan',
+            'solve_time_us': report.solve_us,
+            'step_time_us': report.step_us,
+            'active_constraints': (int(command.result.active_rows.size)
+                                   if command is not None else 0),
+            'fallback': report.worst,
+            'rate_hz': report.cycles / elapsed if elapsed > 0 else 0.0,
+            'late_cycles': report.late,
+            'cycles': self.cycles,
+            'reanchored': report.reanchored,
+            'command_publishers': self.supervisor.command_publishers,
+            'qp_solver': self.filter.qp.solver,
+        }
+        for name in STATUSES:
+            values[f'{name}_cycles'] = report.counts.get(name, 0)
+        message = report.worst + (f': {report.message}' if report.message else '')
+        array = DiagnosticArray()
+        array.header.stamp = s_to_stamp(now)
+        array.status = [diagnostic_status(status_name(self, NODE),
+                                          _LEVELS[STATUS_LEVELS[report.worst]], message, values)]
+        self.diagnostics_pub.publish(array)
+        plan = self.supervisor.plan
+        if command is not None and plan is not None:
+            self.markers_pub.publish(self._markers(now, command))
+
+    def _markers(self, now: float, command: ArmCommand) -> MarkerArray:
+        plan = self.supervisor.plan
+        assert plan is not None
+        stamp = s_to_stamp(now)
+        lifetime = Duration(seconds=3.0 / REPORT_RATE_HZ).to_msg()
+        snap = self.robot.snapshot(plan.q, plan.v)
+        markers = MarkerArray()
+
+        def sphere(ns: str, index: int, centre: np.ndarray, radius: float,
+                   color: ColorRGBA) -> Marker:
+            marker = Marker()
+            marker.header.frame_id = WORLD_FRAME
+            marker.header.stamp = stamp
+            marker.ns, marker.id = ns, index
+            marker.type, marker.action = Marker.SPHERE, Marker.ADD
+            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = (
+                float(centre[0]), float(centre[1]), float(centre[2]))
+            marker.pose.orientation.w = 1.0
+            marker.scale.x = marker.scale.y = marker.scale.z = 2.0 * float(radius)
+            marker.color = color
+            marker.lifetime = lifetime
+            return marker
+
+        for i, point in enumerate(self.robot.control_points):
+            h = float(command.barrier[i])
+            if math.isfinite(h):
+                green = float(np.clip(h / H_GREEN_M, 0.0, 1.0))
+                color = ColorRGBA(r=1.0 - green, g=green, b=0.0, a=0.6)
+            else:
+                color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)  # no obstacle in use
+            markers.markers.append(sphere('control_points', i, snap.positions[i],
+                                          point.radius, color))
+        radius = self.filter.config.obstacle_radius
+        for j, (p, v) in enumerate(zip(self.used_obstacles, self.used_velocities)):
+            markers.markers.append(sphere('predicted_obstacle', j, p, radius,
+                                          ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.4)))
+            markers.markers.append(sphere('obstacle', j, p - v * self.delay, radius,
+                                          ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.8)))
+        return markers
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until SIGINT/SIGTERM; exit status 2 on unusable parameters."""
+    return spin_node(SafetyFilterNode, NODE, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,216 @@
+"""How every cbf_safety node runs: its Node class, its DDS transport, signals and spinning."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import tempfile
+from typing import Any, Callable, Iterator
+
+import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from cbf_safety.core.errors import CbfSafetyError, one_line
+from cbf_safety.ros import node_parameters
+from cbf_safety.ros.interface import EXIT_BAD_INPUT
+
+
+class CbfNode(Node):
+    """A Node whose publishers have no default QoS-event handlers.
+
+    rclpy gives every publisher handlers for incompatible-QoS and incompatible-type events,
+    and its executor adds each to the wait set it rebuilds on every spin: measured here, 5
+    publishers, 4 subscriptions and a 500 Hz timer took 544 µs of CPU per tick with them,
+    376 µs without; in the live pipeline the filter's CPU per command went from 3.2 to 2.3 ms.
+    A subscriber that asks for an incompatible QoS still gets its own warning from its side;
+    the subscriptions here keep theirs (a user's publisher, e.g. a robot driver's
+    best-effort ``/joint_states``, may be the incompatible one; dropping theirs measured no
+    gain).
+    """
+
+    def create_publisher(self, *args: Any, event_callbacks: Any = None, **kwargs: Any) -> Any:
+        """Create a publisher (``Node.create_publisher``) without default event handlers."""
+        if event_callbacks is None:
+            event_callbacks = PublisherEventCallbacks(use_default_callbacks=False)
+        return super().create_publisher(*args, event_callbacks=event_callbacks, **kwargs)
+
+
+SPIN_WAKE_S = 0.1
+
+
+FASTDDS_RMWS = ('rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
+"""The RMW implementations that are Fast DDS (Jazzy's default, used when none is set)."""
+
+LOCALHOST_UDP_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>cbf_safety_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="cbf_safety_localhost_udp" is_default_profile="true">
+      <rtps>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <userTransports><transport_id>cbf_safety_loopback</transport_id></userTransports>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+"""Fast DDS participant profile: ``LOCALHOST`` discovery (unicast to 127.0.0.1, no
+multicast, up to 32 participants) over UDPv4 on the loopback interface, no shared memory."""
+
+
+@contextlib.contextmanager
+def udp_transport() -> Iterator[None]:
+    """Keep the node's Fast DDS participant off the shared-memory transport (a context).
+
+    Fast DDS 2.14 (Jazzy) sends to a reader in another process on the same host through
+    shared memory, into a port guarded by a mutex in the shared segment. A reader process
+    killed while it holds that mutex (SIGKILL, a crash) leaves it locked, and a writer
+    sending there waits in ``publish()`` for the 1 s lock timeout Fast DDS builds Boost with
+    (``BOOST_INTERPROCESS_TIMEOUT_WHEN_LOCKING_DURATION_MS``), holding its writer for every
+    other reader too, and again for the next sample. Measured with ``robot_driver_sim``
+    SIGKILLed while commands flow: after 5 of 60 kills the safety filter's
+    ``/joint_command`` publish blocked 1.0 s (once 1.0 s, then 2.0 s more), its main thread
+    in ``SharedMemManager::Port::try_push`` > ``interprocess_mutex::lock`` (py-spy); with
+    UDPv4 only, after none of 80. A 2-node rclpy publisher (1 kHz): 2 of 30 subscriber
+    kills, none over UDP, which costs 0.08 ms a hop (median 0.64 to 0.72 ms at 125 Hz).
+
+    So, before ``rclpy.init`` and until the node (and its participant) exists: under
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (or ``ROS_LOCALHOST_ONLY=1``), for which
+    rmw_fastrtps adds the shared-memory transport itself, the same discovery comes from
+    :data:`LOCALHOST_UDP_PROFILE` (a temporary file, ``FASTRTPS_DEFAULT_PROFILES_FILE``)
+    and the range is set to ``SYSTEM_DEFAULT`` so that rmw_fastrtps takes the profile;
+    otherwise ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``. Nothing changes under another RMW,
+    with a Fast DDS profile file of one's own, with ``FASTDDS_BUILTIN_TRANSPORTS`` already
+    set (``DEFAULT`` brings shared memory back) or with ``ROS_STATIC_PEERS`` (LOCALHOST).
+    """
+    env = os.environ
+    profile: str | None = None
+    if (env.get('RMW_IMPLEMENTATION') or FASTDDS_RMWS[0]) in FASTDDS_RMWS and not any(
+            env.get(name) for name in ('FASTRTPS_DEFAULT_PROFILES_FILE',
+                                       'FASTDDS_DEFAULT_PROFILES_FILE',
+                                       'FASTDDS_BUILTIN_TRANSPORTS')):
+        localhost = (env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST'
+                     or not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+                     and env.get('ROS_LOCALHOST_ONLY') == '1')
+        if not localhost:
+            env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        elif not env.get('ROS_STATIC_PEERS'):
+            with tempfile.NamedTemporaryFile('w', prefix='cbf_safety_fastdds_', suffix='.xml',
+                                             delete=False) as handle:
+                handle.write(LOCALHOST_UDP_PROFILE)
+            profile = handle.name
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
+            env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+            env.pop('ROS_LOCALHOST_ONLY', None)
+    try:
+        yield
+    finally:
+        if profile is not None:  # read when the participant was made
+            with contextlib.suppress(OSError):
+                os.remove(profile)
+
+
+class ShutdownRequest:
+    """Notes SIGINT/SIGTERM without interrupting a callback; install before ``rclpy.init``.
+
+    rclpy's own signal handler shuts the context down (``rclpy.spin`` then raises
+    ``ExternalShutdownException`` between callbacks) and calls the handler that was there
+    before it. With Python's default SIGINT handler that is a ``KeyboardInterrupt`` raised
+    wherever the interpreter happens to be, e.g. halfway through writing a bag. The handler
+    installed here only records that a shutdown was asked for, so a callback that raced
+    with the shutdown (its publish finds the context gone) can be told apart from a failure.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    @classmethod
+    def install(cls) -> 'ShutdownRequest':
+        """Install the handler for SIGINT and SIGTERM (main thread, before rclpy.init)."""
+        request = cls()
+
+        def note(_signum: int, _frame: Any) -> None:
+            request.requested = True
+
+        signal.signal(signal.SIGINT, note)
+        signal.signal(signal.SIGTERM, note)
+        return request
+
+
+def create_node(factory: Callable[[], Node], name: str) -> Node | None:
+    """Build a node; on a start-up problem log one line and return None (no traceback).
+
+    A start-up problem is a refused parameter, a URDF that does not load, an unknown frame,
+    an unreadable bag: :class:`CbfSafetyError` or ``ValueError`` raised while constructing.
+    """
+    try:
+        return factory()
+    except (CbfSafetyError, ValueError) as err:
+        rclpy.logging.get_logger(name).fatal(one_line(err))
+        return None
+
+
+def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int:
+    """Run a node the Jazzy way until SIGINT/SIGTERM and return the process exit status.
+
+    ``rclpy.init``, build the node (a bad parameter at start: one FATAL line, exit 2),
+    ``rclpy.spin``, and always ``destroy_node`` and ``try_shutdown``. A callback cut short by
+    the shutdown it raced with is not an error; a node that sets ``failure`` exits with its
+    ``failure_status`` (default 1). A SIGINT/SIGTERM that arrives while the node is being
+    built ends it there, exit 0: before ``rclpy.init`` rclpy would not see it (the node
+    would spin until SIGKILLed), after it the set-up fails on a context that is gone.
+    """
+    node_parameters.COMMAND_LINE = list(sys.argv if args is None else args)
+    shutdown = ShutdownRequest.install()
+    with udp_transport():
+        rclpy.init(args=args)
+        try:
+            node = create_node(node_class, name)
+        except Exception:
+            if not shutdown.requested:
+                raise
+            node = None  # stopped while starting: its context went away under the set-up
+    if shutdown.requested:  # SIGINT/SIGTERM while starting (before rclpy could act on it)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        return 0
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_INPUT
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        # rclpy.spin() waits until rclpy's signal handler wakes it, which was lost in about
+        # 1 of 10 SIGINTs here (the node then idled until SIGKILL): waits of at most
+        # SPIN_WAKE_S let the flag set by ShutdownRequest end the loop regardless.
+        while node.context.ok() and not shutdown.requested:
+            executor.spin_once(timeout_sec=SPIN_WAKE_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if not shutdown.requested and node.context.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return int(getattr(node, 'failure_status', 1)) if getattr(node, 'failure', False) else 0

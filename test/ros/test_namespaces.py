@@ -1,0 +1,207 @@
+"""Two arms side by side on one ROS domain, each pipeline in its own namespace.
+
+The nodes' pipeline topics are relative names (:mod:`cbf_safety.ros.interface`): with no
+namespace they resolve to the names other programs use (``/joint_command``,
+``/safety_filter/barrier`` ...), and with ``-r __ns:=/arm1`` they move under ``/arm1``, while
+``/diagnostics`` stays one absolute topic (a namespaced node's status is ``arm1/<node>``) and
+the tracker's ``input_topics`` are used as given.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TransformStamped
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+
+from support.fault_helpers import DEEP, diagnostics_of
+from support.node_harness import ROOT, RosProbe
+
+PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
+            'obstacle_tracker')
+ARM1_MOCAP = '/arm1/vicon/box/box'  # absolute: used as given
+ARM2_MOCAP = 'vicon/box/box'  # relative: /arm2/vicon/box/box
+BOX = (0.0, -2.5, 0.5)
+"""The arm1 box, still and far from the arm (so the filter runs optimal and the arm moves)."""
+
+# Each node's own topics in the root namespace: today's names, which other programs use.
+ROOT_NAMES = {
+    'obstacle_tracker': (['/diagnostics', '/obstacle/state'], ['/vicon/box/box']),
+    'delay_predictor': (['/predicted/joint_states', '/predicted/obstacle_state'],
+                        ['/joint_command', '/joint_states', '/obstacle/state']),
+    'nominal_trajectory': (['/nominal/accel'], ['/predicted/joint_states']),
+    'safety_filter': (['/diagnostics', '/joint_command', '/safety_filter/barrier',
+                       '/safety_filter/markers', '/safety_filter/timing'],
+                      ['/joint_states', '/nominal/accel', '/obstacle/state',
+                       '/predicted/joint_states', '/predicted/obstacle_state']),
+    'robot_driver_sim': (['/diagnostics', '/joint_states', '/robot_description'],
+                         ['/joint_command']),
+}
+ABSOLUTE = {'/diagnostics', '/vicon/box/box'}
+"""Not moved by a namespace: the aggregator's topic and the tracker's (absolute) input."""
+
+_RESOLVE = r'''
+import json, sys
+import rclpy
+from cbf_safety.ros.nodes import (bag_recorder, delay_predictor, nominal_trajectory,
+                                  obstacle_tracker, robot_driver_sim, safety_filter)
+rclpy.init(args=sys.argv)
+out = {}
+for module, cls in [(obstacle_tracker, 'ObstacleTrackerNode'),
+                    (delay_predictor, 'DelayPredictorNode'),
+                    (nominal_trajectory, 'NominalTrajectoryNode'),
+                    (safety_filter, 'SafetyFilterNode'),
+                    (robot_driver_sim, 'RobotDriverSimNode'),
+                    (bag_recorder, 'BagRecorderNode')]:
+    node = getattr(module, cls)()
+    hidden = ('/parameter_events', '/rosout')
+    out[module.NODE] = (
+        sorted({p.topic_name for p in node.publishers} - set(hidden)),
+        sorted({s.topic_name for s in node.subscriptions} - set(hidden)))
+    if module is safety_filter:
+        out['command_pub'] = node.command_pub.topic_name
+    if module is robot_driver_sim:
+        out['command_topic'] = node.command_topic
+    if module is obstacle_tracker:
+        out['tracker_topics'] = sorted(node.topics.values())
+    if module is bag_recorder:
+        out['recorder_wanted'] = sorted(node.wanted)
+    node.destroy_node()
+rclpy.shutdown()
+print('RESULT ' + json.dumps(out))
+'''
+
+
+def resolved_names(tmp_path: Path, *ros_args: str) -> dict[str, Any]:
+    """Construct every node (not spun) in a child process; return its topics' resolved names."""
+    params = tmp_path / 'recorder.yaml'
+    params.write_text('/**/bag_recorder:\n  ros__parameters:\n'
+                      f'    output: {tmp_path / "bag"}\n    topics: [joint_states]\n')
+    env = dict(os.environ, ROS_DOMAIN_ID='0', ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
+    done = subprocess.run(
+        [sys.executable, '-c', _RESOLVE, '--ros-args', '--params-file', str(params), *ros_args],
+        capture_output=True, text=True, timeout=120, cwd=ROOT, env=env,
+        start_new_session=True)
+    lines = [line for line in done.stdout.splitlines() if line.startswith('RESULT ')]
+    assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-3000:]
+    return json.loads(lines[-1][len('RESULT '):])
+
+
+def test_with_no_namespace_the_resolved_names_are_unchanged_and_a_namespace_moves_them(
+        tmp_path):
+    """Root namespace: exactly today's names; /arm1: all under /arm1 but /diagnostics."""
+    plain = resolved_names(tmp_path)
+    for node, (publishers, subscriptions) in ROOT_NAMES.items():
+        assert plain[node] == [publishers, subscriptions], node
+    assert plain['command_pub'] == '/joint_command'
+    assert plain['command_topic'] == '/joint_command'
+    assert plain['tracker_topics'] == ['/vicon/box/box']
+    assert plain['recorder_wanted'] == ['/joint_states', '/robot_description']
+
+    (tmp_path / 'arm1').mkdir()
+    moved = resolved_names(tmp_path / 'arm1', '-r', '__ns:=/arm1')
+
+    def in_arm1(names: list[str]) -> list[str]:
+        return sorted(n if n in ABSOLUTE else '/arm1' + n for n in names)
+
+    for node, (publishers, subscriptions) in ROOT_NAMES.items():
+        assert moved[node] == [in_arm1(publishers), in_arm1(subscriptions)], node
+    assert moved['command_pub'] == moved['command_topic'] == '/arm1/joint_command'
+    assert moved['tracker_topics'] == ['/vicon/box/box']  # absolute input: as given
+    assert moved['recorder_wanted'] == ['/arm1/joint_states', '/arm1/robot_description']
+
+
+def mocap_sample(probe: RosProbe) -> TransformStamped:
+    """The still box, stamped now."""
+    msg = TransformStamped()
+    msg.header.stamp = probe.node.get_clock().now().to_msg()
+    msg.header.frame_id = 'world'
+    msg.child_frame_id = 'vicon/box/box'
+    t = msg.transform.translation
+    t.x, t.y, t.z = BOX
+    msg.transform.rotation.w = 1.0
+    return msg
+
+
+def positions(received: list[tuple[float, Any]]) -> np.ndarray:
+    """Joint positions of every received JointState, one row each."""
+    return np.array([list(msg.position) for _, msg in received])
+
+
+def test_two_arms_in_namespaces_on_one_domain_do_not_cross_talk(ros):
+    """Two pipelines, /arm1 and /arm2; mocap for /arm1 only.
+
+    /arm1's filter gets its box, runs optimal and its arm moves along the line; /arm2's
+    filter has no obstacle data and brakes (stale), its arm holds its start position: no
+    command, state or estimate of one arm reaches the other. Each filter is the only
+    publisher on its own command topic, and each driver has one command publisher.
+    """
+    processes, probe = ros
+    commands = {arm: probe.record(f'/{arm}/joint_command', JointState, DEEP)
+                for arm in ('arm1', 'arm2')}
+    states = {arm: probe.record(f'/{arm}/joint_states', JointState, DEEP)
+              for arm in ('arm1', 'arm2')}
+    diagnostics = probe.record('/diagnostics', DiagnosticArray, DEEP)
+    root_commands = probe.record('/joint_command', JointState, DEEP)
+    for arm, mocap in (('arm1', ARM1_MOCAP), ('arm2', ARM2_MOCAP)):
+        for node in PIPELINE:
+            overrides = [f'input_topics:=[{mocap}]'] if node == 'obstacle_tracker' else []
+            processes.start(node, *overrides, namespace=f'/{arm}')
+    for arm in ('arm1', 'arm2'):
+        for node in PIPELINE:
+            probe.parameters(f'/{arm}/{node}', timeout=30.0)
+
+    publisher = probe.node.create_publisher(TransformStamped, ARM1_MOCAP,
+                                            qos_profile_sensor_data)
+    assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0)
+    assert probe.node.count_subscribers('/arm2/vicon/box/box') == 1  # relative: in /arm2
+    probe.node.create_timer(0.01, lambda: publisher.publish(mocap_sample(probe)))
+
+    def arm1_optimal() -> bool:
+        return any(r['fallback'] == 'optimal'
+                   for r in diagnostics_of(diagnostics, 'arm1/safety_filter'))
+
+    assert probe.spin_until(arm1_optimal, 30.0), [
+        r['message'] for r in diagnostics_of(diagnostics, 'arm1/safety_filter')][-5:]
+    probe.spin_for(3.0)  # the arm moves along its line
+    publisher.publish(mocap_sample(probe))
+
+    logs = {key: processes.log(key)[-2000:] for key in processes.processes}
+    for key, process in processes.processes.items():
+        assert process.poll() is None, logs[key]
+        assert 'Traceback' not in processes.log(key), logs[key]
+
+    # Both filters command their own arm; nothing on the root namespace's topic.
+    assert len(commands['arm1']) > 100 and len(commands['arm2']) > 10
+    assert not root_commands
+    arm1_moves = np.abs(positions(states['arm1']) - positions(states['arm1'])[0]).max()
+    assert arm1_moves > 0.05, arm1_moves
+    arm1_speeds = np.abs([list(msg.velocity) for _, msg in commands['arm1']]).max()
+    assert arm1_speeds > 0.01
+    # /arm2: no obstacle data (the /arm1 box never reaches it): stale, braking, holding.
+    arm2 = diagnostics_of(diagnostics, 'arm2/safety_filter')
+    assert arm2 and all(r['fallback'] in ('stale', 'waiting') for r in arm2), \
+        sorted({r['message'] for r in arm2})
+    assert all(r['stale_cycles'] != '0' or r['fallback'] == 'waiting' for r in arm2)
+    arm2_states = positions(states['arm2'])
+    assert len(arm2_states) > 10
+    assert np.abs(arm2_states - arm2_states[0]).max() < 1e-9
+    assert np.abs([list(msg.velocity) for _, msg in commands['arm2']]).max() == 0.0
+    # One publisher on each command topic, as the filters and the drivers count it.
+    for arm in ('arm1', 'arm2'):
+        reports = diagnostics_of(diagnostics, f'{arm}/safety_filter')
+        assert reports and {r['command_publishers'] for r in reports} == {'1'}, arm
+        driver = diagnostics_of(diagnostics, f'{arm}/robot_driver_sim')
+        assert driver and {r['command_publishers'] for r in driver} <= {'0', '1'}, arm
+        assert driver[-1]['command_publishers'] == '1', arm
+        assert probe.node.count_publishers(f'/{arm}/joint_command') == 1
+    assert not diagnostics_of(diagnostics, 'safety_filter')  # no un-namespaced status
+    assert {r['message'] for r in diagnostics_of(diagnostics, 'arm2/obstacle_tracker')}

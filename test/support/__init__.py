@@ -1,0 +1,1 @@
+"""Helpers the tests import: node processes, fault inputs, recorded faults."""
