@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cbf_safety.bag_io import ResultBagWriter
+from cbf_safety.experiment.bag_io import ResultBagWriter
 
 TOPIC = '/vicon/box/box'
 FRAME_ID = 'world'
