@@ -58,12 +58,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
 from cbf_safety.bench.timing_probe import LiveSamples, TimingSubscriber
 from cbf_safety.experiment.paths import bundled_bag
+from cbf_safety.experiment.statistics import spread
 from cbf_safety.ros.launcher import NodeProcesses
 
 RATES_HZ = (125.0, 500.0, 1000.0)
@@ -88,15 +89,6 @@ FLOW_TIMEOUT_S = 30.0
 """Longest wait, after the player started, for a command that used obstacle data, s."""
 BAG_MARGIN_S = 15.0
 """Bag seconds played beyond the measured ones (discovery, the tracker's first window)."""
-
-
-def _stats(values: Iterable[float], prefix: str, unit: str) -> dict[str, float | None]:
-    array = np.asarray(list(values), dtype=float)
-    keys = [f'{prefix}median_{unit}', f'{prefix}p99_{unit}', f'{prefix}max_{unit}']
-    if array.size == 0:
-        return dict.fromkeys(keys)
-    return dict(zip(keys, (float(np.median(array)), float(np.percentile(array, 99)),
-                           float(array.max()))))
 
 
 def timer_period_ns(rate_hz: float) -> int:
@@ -131,8 +123,8 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     result['unknown_samples'] = samples.unknown
     if stamps.size < 2:
         result.update(achieved_rate_hz=None, jitter_p99_us=None, missed_deadlines=None,
-                      samples=0, **_stats((), '', 'us'), **_stats((), 'latency_', 'ms'),
-                      **_stats((), 'received_latency_', 'ms'))
+                      samples=0, **spread((), unit='us'), **spread((), 'latency_', 'ms'),
+                      **spread((), 'received_latency_', 'ms'))
         return result
     relative = (stamps - stamps[0]).astype(float)  # ns since the first command (exact)
     angle = 2.0 * math.pi * np.mod(relative, period) / period
@@ -143,7 +135,7 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     result['missed_deadlines'] = max(0, int(ticks[-1] - ticks[0]) + 1 - int(stamps.size))
     result['jitter_p99_us'] = float(np.percentile(np.abs(deviation), 99)) / 1e3
     result['achieved_rate_hz'] = float((stamps.size - 1) / (relative[-1] * 1e-9))
-    result.update(_stats(np.diff(relative) / 1e3, '', 'us'))
+    result.update(spread(np.diff(relative) / 1e3, unit='us'))
 
     received = dict(samples.commands)
     first: dict[int, tuple[int, int]] = {}  # sample stamp -> (command stamp, receive time)
@@ -153,9 +145,9 @@ def live_statistics(rate_hz: float, samples: LiveSamples) -> dict[str, Any]:
     opening = next((ref for _, ref, _ in sorted(samples.timing) if ref), 0)
     measured = {ref: used for ref, used in first.items() if ref > opening}
     result['samples'] = len(measured)
-    result.update(_stats(((stamp - ref) / 1e6 for ref, (stamp, _) in measured.items()),
+    result.update(spread(((stamp - ref) / 1e6 for ref, (stamp, _) in measured.items()),
                          'latency_', 'ms'))
-    result.update(_stats(((arrival - ref) / 1e6 for ref, (_, arrival) in measured.items()),
+    result.update(spread(((arrival - ref) / 1e6 for ref, (_, arrival) in measured.items()),
                          'received_latency_', 'ms'))
     return result
 

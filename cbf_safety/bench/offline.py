@@ -45,6 +45,7 @@ from cbf_safety.core.safety_filter import (QP_SOLVERS, FilterStatus, SafetyFilte
                                            SafetyFilterSettings)
 from cbf_safety.experiment import closed_loop
 from cbf_safety.experiment.paths import bundled_bag
+from cbf_safety.experiment.statistics import spread
 
 #: CBF row counts of part 1, as (control points, obstacle points).
 QP_SHAPES = {1: (1, 1), 8: (8, 1), 32: (8, 4), 64: (8, 8), 256: (8, 32), 512: (8, 64)}
@@ -484,10 +485,9 @@ def _rotated(items: dict[str, Any], i: int) -> list[tuple[str, Any]]:
     return pairs[k:] + pairs[:k]
 
 
-def _stats(times_s: list[float]) -> dict[str, float]:
-    us = np.asarray(times_s) * 1e6
-    return {'median_us': float(np.median(us)), 'p99_us': float(np.percentile(us, 99)),
-            'max_us': float(us.max())}
+def _us(times_s: list[float]) -> dict[str, float | None]:
+    """Median, p99 and max of times in s, as ``median_us``, ``p99_us``, ``max_us``."""
+    return spread(times_s, unit='us', scale=1e6)
 
 
 def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str, Any]]:
@@ -538,7 +538,7 @@ def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str,
         used = len(times[name])
         exact = errors[name] <= EXACT_TOL and violated[name] == 0 and failed[name] == 0
         row = {'part': 'qp', 'solver': name, 'm': m, 'points': points, 'obstacles': obstacles,
-               **_stats(times[name]), 'max_error': errors[name] if failed[name] < used else None,
+               **_us(times[name]), 'max_error': errors[name] if failed[name] < used else None,
                'status': 'exact' if exact else ('failed' if failed[name] else 'inexact'),
                'instances': used, 'infeasible_skipped': infeasible,
                'failed': failed[name], 'violated': violated[name],
@@ -553,7 +553,7 @@ def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str,
             needed = np.array(solve.solved, dtype=bool)
             row['unconstrained_share'] = float(1.0 - needed.mean())
             if needed.any():
-                solver_stats = _stats([t for t, s in zip(times[name], needed) if s])
+                solver_stats = _us([t for t, s in zip(times[name], needed) if s])
                 row.update({f'solver_{key}': value for key, value in solver_stats.items()})
         rows.append(row)
     return rows
@@ -576,7 +576,7 @@ def bench_step(cycles: list[Cycle], points: int, obstacles: int) -> list[dict[st
             key = command.result.status.value
             statuses[name][key] = statuses[name].get(key, 0) + 1
     return [{'part': 'filter_step', 'solver': name, 'm': points * obstacles, 'points': points,
-             'obstacles': obstacles, **_stats(times[name]), 'max_error': None,
+             'obstacles': obstacles, **_us(times[name]), 'max_error': None,
              'status': 'ok', 'instances': len(cycles), 'fallbacks': statuses[name]}
             for name in filters]
 
@@ -597,6 +597,6 @@ def bench_replay(seconds: float) -> dict[str, Any]:
     duration = float(stamps[-1] - stamps[0])
     k = len(config.control_points)
     return {'part': 'replay', 'solver': config.filter.settings.qp_solver, 'm': k,
-            'points': k, 'obstacles': 1, **_stats(blocks or [elapsed / log.cycles]),
+            'points': k, 'obstacles': 1, **_us(blocks or [elapsed / log.cycles]),
             'max_error': None, 'status': 'ok', 'x_realtime': duration / elapsed,
             'cycles': log.cycles, 'duration_s': duration, 'bag': BAG}

@@ -33,6 +33,7 @@ from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_p
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.validation import fields_nonnegative
+from cbf_safety.experiment.statistics import spread
 
 #: Control points covering the CR-15iA-like arm's links: (name, frame, radius m).
 DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10),
@@ -318,13 +319,6 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
 
 def summarize(log: ClosedLoopLog, gamma: float) -> dict:
     """Return the summary.json content of docs/INTERFACES.md for one run (SI units)."""
-    def stats(values: np.ndarray) -> dict[str, float | None]:
-        values = values[np.isfinite(values)]
-        if values.size == 0:
-            return {'median': None, 'p99': None, 'max': None}
-        return {'median': float(np.median(values)), 'p99': float(np.percentile(values, 99)),
-                'max': float(np.max(values))}
-
     min_distance = log.distance_actual.min(axis=1)
     finite_barrier = log.barrier[np.isfinite(log.barrier)]
     infeasible = np.isin(log.status, (STATUS_CODES['relaxed'], STATUS_CODES['stop']))
@@ -340,6 +334,6 @@ def summarize(log: ClosedLoopLog, gamma: float) -> dict:
         'path_progress': float(min(1.0, log.progress_m / log.nominal_path_m))
         if log.nominal_path_m > 0 else 0.0,
         'tracking_rmse_m': float(np.sqrt(np.mean(log.line_deviation ** 2))),
-        'qp_solve_us': stats(log.solve_us),
-        'filter_step_us': stats(log.step_us),
+        'qp_solve_us': spread(log.solve_us),
+        'filter_step_us': spread(log.step_us),
     }

@@ -36,6 +36,7 @@ from cbf_safety.experiment.closed_loop import ExperimentConfig
 from cbf_safety.experiment.parameters import (NODES, default_parameters, experiment_config,
                                               load_parameter_file, write_parameter_file)
 from cbf_safety.experiment.paths import bundled_bag, default_out
+from cbf_safety.experiment.statistics import spread
 from cbf_safety.ros.launcher import NodeProcesses
 
 PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
@@ -224,14 +225,6 @@ def _run_nodes(processes: NodeProcesses, param_file: Path, play_timeout_s: float
     stop.wait(1.0)  # the last commands reach the recorder
 
 
-def _stats(values: list[float]) -> dict[str, float | None]:
-    array = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
-    if array.size == 0:
-        return {'median': None, 'p99': None, 'max': None}
-    return {'median': float(np.median(array)), 'p99': float(np.percentile(array, 99)),
-            'max': float(array.max())}
-
-
 def _stamp(header: Any) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
@@ -319,8 +312,8 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
         'path_progress': float(min(1.0, task.progress_m / (config.task.speed * duration)))
         if duration > 0 else 0.0,
         'tracking_rmse_m': float(np.sqrt(np.mean(np.square(deviation)))) if deviation else 0.0,
-        'qp_solve_us': _stats(solve),
-        'filter_step_us': _stats(step),
+        'qp_solve_us': spread(solve),
+        'filter_step_us': spread(step),
     }
 
 

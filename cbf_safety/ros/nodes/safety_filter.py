@@ -128,11 +128,11 @@ class SafetyFilterNode(CbfNode):
                                 values['control_point_radii'], values['task_frame'])
         self.joint_names = list(self.robot.joint_names)
         self.point_names = [p.name for p in self.robot.control_points]
-        problem = self._beyond_urdf(values)
-        if problem:
-            raise ConfigError(problem)
         self.filter = ArmSafetyFilter(self.robot, filter_config(values),
                                       np.zeros(self.robot.n))
+        problem = self._beyond_urdf(self.filter.max_velocity)
+        if problem:
+            raise ConfigError(problem)
         self._journal_file = None
         journal = None
         if values['input_log']:
@@ -198,28 +198,25 @@ class SafetyFilterNode(CbfNode):
 
     # -- parameters
 
-    def _beyond_urdf(self, values: dict[str, Any]) -> str | None:
-        """Why ``max_joint_velocity`` exceeds the URDF's joint velocity limits, or None."""
+    def _beyond_urdf(self, max_velocity: np.ndarray) -> str | None:
+        """Why the per-joint ``max_velocity`` (rad/s) exceeds the URDF's limits, or None."""
         limit = self.robot.velocity_limit
-        asked = np.broadcast_to(np.asarray(values['max_joint_velocity'], dtype=float),
-                                limit.shape) if len(values['max_joint_velocity']) in (
-                                    1, limit.size) else None
-        if asked is None or not np.all(limit > 0.0):
-            return None  # a wrong length is the filter's to refuse; no URDF limits given
-        over = np.flatnonzero(asked > limit * (1 + 1e-9))
+        if not np.all(limit > 0.0):
+            return None  # the URDF gives no velocity limits
+        over = np.flatnonzero(max_velocity > limit * (1 + 1e-9))
         if over.size == 0:
             return None
         return ('max_joint_velocity exceeds the URDF velocity limit of '
-                + ', '.join(f'{self.joint_names[j]} ({asked[j]:g} > {limit[j]:g} rad/s)'
+                + ', '.join(f'{self.joint_names[j]} ({max_velocity[j]:g} > {limit[j]:g} rad/s)'
                             for j in over))
 
     def _validate(self, values: dict[str, Any], _changed: set[str]) -> str | None:
         try:
-            self.filter.check(filter_config(values))
+            max_velocity, _ = self.filter.check(filter_config(values))
             supervisor_config(values)
         except (CbfSafetyError, ValueError) as err:
             return one_line(err)
-        return self._beyond_urdf(values)
+        return self._beyond_urdf(max_velocity)
 
     def _apply(self, values: dict[str, Any], changed: set[str]) -> None:
         self.filter.configure(filter_config(values))
