@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Transform, Twist
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -168,6 +168,25 @@ def diagnostic_status(name: str, level: bytes, message: str,
         text = f'{value:.6g}' if isinstance(value, float) else str(value)
         status.values.append(KeyValue(key=key, value=text))
     return status
+
+
+def diagnostic_array(node: Node, name: str, level: bytes, message: str,
+                     values: dict[str, Any], stamp_s: float | None = None) -> DiagnosticArray:
+    """Build the node's /diagnostics message: one status named by :func:`status_name`.
+
+    Args:
+        node: the node reporting (its namespace names the status, its clock stamps it).
+        name: the node's own name (``NODE``).
+        level: ``DiagnosticStatus.OK``, ``WARN`` or ``ERROR``.
+        message: one line.
+        values: key-values (see :func:`diagnostic_status`).
+        stamp_s: the header stamp, s (None: the node clock's now).
+    """
+    array = DiagnosticArray()
+    array.header.stamp = (node.get_clock().now().to_msg() if stamp_s is None
+                          else s_to_stamp(stamp_s))
+    array.status = [diagnostic_status(status_name(node, name), level, message, values)]
+    return array
 
 
 def message_class(msgtype: str) -> Any:

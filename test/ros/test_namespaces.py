@@ -21,16 +21,20 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TransformStamped
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
-from support.fault_helpers import DEEP, diagnostics_of
+from cbf_safety.experiment.closed_loop import ExperimentConfig
+from support.fault_helpers import DEEP, clearances, diagnostics_of
 from support.node_harness import ROOT, RosProbe
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
             'obstacle_tracker')
 ARM1_MOCAP = '/arm1/vicon/box/box'  # absolute: used as given
 ARM2_MOCAP = 'vicon/box/box'  # relative: /arm2/vicon/box/box
-BOX = (0.0, -2.5, 0.5)
-"""The arm1 box, still and far from the arm (so the filter runs optimal and the arm moves)."""
+ARM1_BOX = (0.0, -2.5, 0.5)
+"""The /arm1 box, still and far from the arm (its filter runs optimal and the arm moves)."""
+ARM2_BOX = (0.8, 0.05, 0.5)
+"""The /arm2 box, still, on the line both arms run (y from -0.4 to 0.4 m at x 0.8, z 0.5)."""
 
 # Each node's own topics in the root namespace: today's names, which other programs use.
 ROOT_NAMES = {
@@ -119,14 +123,14 @@ def test_with_no_namespace_the_resolved_names_are_unchanged_and_a_namespace_move
     assert moved['recorder_wanted'] == ['/arm1/joint_states', '/arm1/robot_description']
 
 
-def mocap_sample(probe: RosProbe) -> TransformStamped:
-    """The still box, stamped now."""
+def mocap_sample(probe: RosProbe, position: tuple[float, float, float]) -> TransformStamped:
+    """A still box at ``position`` (m, world), stamped now."""
     msg = TransformStamped()
     msg.header.stamp = probe.node.get_clock().now().to_msg()
     msg.header.frame_id = 'world'
     msg.child_frame_id = 'vicon/box/box'
     t = msg.transform.translation
-    t.x, t.y, t.z = BOX
+    t.x, t.y, t.z = position
     msg.transform.rotation.w = 1.0
     return msg
 
@@ -136,43 +140,72 @@ def positions(received: list[tuple[float, Any]]) -> np.ndarray:
     return np.array([list(msg.position) for _, msg in received])
 
 
-def test_two_arms_in_namespaces_on_one_domain_do_not_cross_talk(ros):
-    """Two pipelines, /arm1 and /arm2; mocap for /arm1 only.
+def flange_y(received: list[tuple[float, Any]]) -> np.ndarray:
+    """World y (m) of the flange control point at each received joint state."""
+    robot = ExperimentConfig().robot()
+    k = [p.name for p in robot.control_points].index('flange')
+    zero = np.zeros(robot.n)
+    return np.array([robot.snapshot(np.array(msg.position), zero).positions[k, 1]
+                     for _, msg in received])
 
-    /arm1's filter gets its box, runs optimal and its arm moves along the line; /arm2's
-    filter has no obstacle data and brakes (stale), its arm holds its start position: no
-    command, state or estimate of one arm reaches the other. Each filter is the only
-    publisher on its own command topic, and each driver has one command publisher.
+
+def test_two_arms_in_namespaces_on_one_domain_each_keep_their_own_obstacle_clear(ros):
+    """Two pipelines, /arm1 and /arm2, on one domain; each arm's mocap shows its own box.
+
+    Both arms stand at the same place in the world and run the same line. /arm1's box is
+    far away, so /arm1's arm runs the line to where /arm2's box stands and beyond; /arm2's
+    box stands on the line, so /arm2's filter stops its arm short of it, clear of it at every
+    measured state. So neither pipeline sees the other's box, commands or states. Each
+    filter is the only publisher on its own command topic, and each driver has one.
     """
     processes, probe = ros
     commands = {arm: probe.record(f'/{arm}/joint_command', JointState, DEEP)
                 for arm in ('arm1', 'arm2')}
     states = {arm: probe.record(f'/{arm}/joint_states', JointState, DEEP)
               for arm in ('arm1', 'arm2')}
+    barriers = probe.record('/arm2/safety_filter/barrier', Float64MultiArray, DEEP)
     diagnostics = probe.record('/diagnostics', DiagnosticArray, DEEP)
     root_commands = probe.record('/joint_command', JointState, DEEP)
+    # Ten nodes on two cores: the commands and states at 50 Hz instead of 125 Hz.
+    overrides = {'safety_filter': ['rate:=50.0'], 'robot_driver_sim': ['rate:=50.0']}
     for arm, mocap in (('arm1', ARM1_MOCAP), ('arm2', ARM2_MOCAP)):
+        overrides['obstacle_tracker'] = [f'input_topics:=[{mocap}]']
         for node in PIPELINE:
-            overrides = [f'input_topics:=[{mocap}]'] if node == 'obstacle_tracker' else []
-            processes.start(node, *overrides, namespace=f'/{arm}')
+            processes.start(node, *overrides.get(node, []), namespace=f'/{arm}')
     for arm in ('arm1', 'arm2'):
         for node in PIPELINE:
             probe.parameters(f'/{arm}/{node}', timeout=30.0)
 
-    publisher = probe.node.create_publisher(TransformStamped, ARM1_MOCAP,
-                                            qos_profile_sensor_data)
-    assert probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0)
-    assert probe.node.count_subscribers('/arm2/vicon/box/box') == 1  # relative: in /arm2
-    probe.node.create_timer(0.01, lambda: publisher.publish(mocap_sample(probe)))
+    boxes = {'/arm1/vicon/box/box': ARM1_BOX, '/arm2/vicon/box/box': ARM2_BOX}
+    publishers = {topic: probe.node.create_publisher(TransformStamped, topic,
+                                                     qos_profile_sensor_data)
+                  for topic in boxes}
+    assert probe.spin_until(lambda: all(p.get_subscription_count() == 1
+                                        for p in publishers.values()), 10.0)
+    played: dict[str, list[tuple[float, Any]]] = {topic: [] for topic in boxes}
 
-    def arm1_optimal() -> bool:
+    def publish() -> None:
+        for topic, publisher in publishers.items():
+            msg = mocap_sample(probe, boxes[topic])
+            publisher.publish(msg)
+            played[topic].append((0.0, msg))
+
+    probe.node.create_timer(0.01, publish)
+
+    def optimal(arm: str) -> bool:
         return any(r['fallback'] == 'optimal'
-                   for r in diagnostics_of(diagnostics, 'arm1/safety_filter'))
+                   for r in diagnostics_of(diagnostics, f'{arm}/safety_filter'))
 
-    assert probe.spin_until(arm1_optimal, 30.0), [
-        r['message'] for r in diagnostics_of(diagnostics, 'arm1/safety_filter')][-5:]
-    probe.spin_for(3.0)  # the arm moves along its line
-    publisher.publish(mocap_sample(probe))
+    assert probe.spin_until(lambda: optimal('arm1') and optimal('arm2'), 30.0), [
+        r['message'] for r in diagnostics_of(diagnostics, 'arm2/safety_filter')][-5:]
+    started = len(states['arm2'])
+
+    def arm1_passed_the_arm2_box() -> bool:  # /arm1 never sees /arm2's box
+        return bool(states['arm1']) and flange_y(states['arm1'][-1:])[0] > ARM2_BOX[1] + 0.1
+
+    # At 0.25 m/s the line's reference passes y = 0.15 after 2.2 s; a loaded machine is slower.
+    passed = probe.spin_until(arm1_passed_the_arm2_box, 30.0)
+    probe.spin_for(1.0)
 
     logs = {key: processes.log(key)[-2000:] for key in processes.processes}
     for key, process in processes.processes.items():
@@ -180,21 +213,21 @@ def test_two_arms_in_namespaces_on_one_domain_do_not_cross_talk(ros):
         assert 'Traceback' not in processes.log(key), logs[key]
 
     # Both filters command their own arm; nothing on the root namespace's topic.
-    assert len(commands['arm1']) > 100 and len(commands['arm2']) > 10
+    assert len(commands['arm1']) > 100 and len(commands['arm2']) > 100  # 250 each in 5 s
     assert not root_commands
-    arm1_moves = np.abs(positions(states['arm1']) - positions(states['arm1'])[0]).max()
-    assert arm1_moves > 0.05, arm1_moves
-    arm1_speeds = np.abs([list(msg.velocity) for _, msg in commands['arm1']]).max()
-    assert arm1_speeds > 0.01
-    # /arm2: no obstacle data (the /arm1 box never reaches it): stale, braking, holding.
-    arm2 = diagnostics_of(diagnostics, 'arm2/safety_filter')
-    assert arm2 and all(r['fallback'] in ('stale', 'waiting') for r in arm2), \
-        sorted({r['message'] for r in arm2})
-    assert all(r['stale_cycles'] != '0' or r['fallback'] == 'waiting' for r in arm2)
-    arm2_states = positions(states['arm2'])
-    assert len(arm2_states) > 10
-    assert np.abs(arm2_states - arm2_states[0]).max() < 1e-9
-    assert np.abs([list(msg.velocity) for _, msg in commands['arm2']]).max() == 0.0
+    # /arm1 ran through the place where /arm2's box stands: it never saw that box.
+    assert passed, (flange_y(states['arm1'][-1:]), [
+        (r['fallback'], r['rate_hz']) for r in diagnostics_of(diagnostics, 'arm1/safety_filter')])
+    # /arm2 stopped short of its box and kept clear of it at every measured state.
+    arm2_y = flange_y(states['arm2'][started:])
+    assert arm2_y.max() < ARM2_BOX[1] - 0.05, arm2_y.max()
+    clear = clearances(states['arm2'][started:], played['/arm2/vicon/box/box'])
+    assert clear.size > 100 and clear.min() > 0.0, clear.min()
+    # Its filter held it there: the barrier of eq. (17) came down to the boundary (h ≈ 0
+    # includes the 5 cm safety margin; the distance above is without it).
+    h = np.array([min(msg.data) for _, msg in barriers if np.all(np.isfinite(msg.data))])
+    assert h.size > 100 and h.min() < 0.1, h.min()
+    assert arm2_y[0] < arm2_y.max() - 0.05  # it did move towards the box before stopping
     # One publisher on each command topic, as the filters and the drivers count it.
     for arm in ('arm1', 'arm2'):
         reports = diagnostics_of(diagnostics, f'{arm}/safety_filter')
@@ -204,4 +237,3 @@ def test_two_arms_in_namespaces_on_one_domain_do_not_cross_talk(ros):
         assert driver[-1]['command_publishers'] == '1', arm
         assert probe.node.count_publishers(f'/{arm}/joint_command') == 1
     assert not diagnostics_of(diagnostics, 'safety_filter')  # no un-namespaced status
-    assert {r['message'] for r in diagnostics_of(diagnostics, 'arm2/obstacle_tracker')}

@@ -39,8 +39,7 @@ from cbf_safety.core.obstacle_states import UNCONFIRMED, point_status
 from cbf_safety.core.obstacle_tracker import ObstacleTracker
 from cbf_safety.experiment.parameters import tracker_config
 from cbf_safety.ros import interface
-from cbf_safety.ros.conversions import (diagnostic_status, now_s, obstacle_state_msg, stamp_to_s,
-                                        status_name)
+from cbf_safety.ros.conversions import diagnostic_array, now_s, obstacle_state_msg, stamp_to_s
 from cbf_safety.ros.interface import MOCAP_QOS, STATE_QOS, WORLD_FRAME
 from cbf_safety.ros.node_parameters import NodeParameters, validated
 from cbf_safety.ros.spinning import CbfNode, spin_node
@@ -202,10 +201,7 @@ class ObstacleTrackerNode(CbfNode):
             level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         message = '; '.join(errors + problems) if errors or problems else \
             f'tracking {len(self.names)} obstacle(s)'
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(status_name(self, NODE), level, message, values)]
-        self.diagnostics_pub.publish(array)
+        self.diagnostics_pub.publish(diagnostic_array(self, NODE, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:

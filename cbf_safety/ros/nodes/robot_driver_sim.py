@@ -62,8 +62,8 @@ from std_msgs.msg import String
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.ros import interface
-from cbf_safety.ros.conversions import (diagnostic_status, joint_arrays_or_warn, joint_state_msg,
-                                        now_s, stamp_to_ns, stamp_to_s, status_name)
+from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
+                                        now_s, stamp_to_ns, stamp_to_s)
 from cbf_safety.ros.interface import LATCHED_QOS, STATE_QOS
 from cbf_safety.ros.node_parameters import NodeParameters
 from cbf_safety.ros.robot_description import load_robot, urdf_text
@@ -323,10 +323,7 @@ class RobotDriverSimNode(CbfNode):
             level, message = DiagnosticStatus.OK, 'following the command stream'
         else:
             level, message = DiagnosticStatus.OK, 'waiting for commands'
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(status_name(self, NODE), level, message, values)]
-        self.diagnostics_pub.publish(array)
+        self.diagnostics_pub.publish(diagnostic_array(self, NODE, level, message, values))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -69,9 +69,8 @@ from cbf_safety.core.errors import one_line
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
 from cbf_safety.experiment.parameters import filter_config, supervisor_config
 from cbf_safety.ros import interface
-from cbf_safety.ros.conversions import (diagnostic_status, joint_arrays_or_warn, joint_state_msg,
-                                        now_s, obstacle_states, s_to_stamp, stamp_to_s,
-                                        status_name)
+from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
+                                        now_s, obstacle_states, s_to_stamp, stamp_to_s)
 from cbf_safety.ros.interface import STATE_QOS, WORLD_FRAME
 from cbf_safety.ros.node_parameters import NodeParameters
 from cbf_safety.ros.robot_description import load_robot
@@ -366,11 +365,8 @@ class SafetyFilterNode(CbfNode):
         for name in STATUSES:
             values[f'{name}_cycles'] = report.counts.get(name, 0)
         message = report.worst + (f': {report.message}' if report.message else '')
-        array = DiagnosticArray()
-        array.header.stamp = s_to_stamp(now)
-        array.status = [diagnostic_status(status_name(self, NODE),
-                                          _LEVELS[STATUS_LEVELS[report.worst]], message, values)]
-        self.diagnostics_pub.publish(array)
+        self.diagnostics_pub.publish(diagnostic_array(
+            self, NODE, _LEVELS[STATUS_LEVELS[report.worst]], message, values, now))
         plan = self.supervisor.plan
         if command is not None and plan is not None:
             self.markers_pub.publish(self._markers(now, command))
