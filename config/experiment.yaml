@@ -47,6 +47,8 @@ safety_filter:
     task_frame: tool0
     qp_solver: proxqp         # or daqp: exact and ~2x faster (cbf_safety bench)
     input_log: ''             # JSON-lines journal of the supervisor's inputs (exact replay)
+    controller_topic: forward_position_controller/commands  # ros2_control, '' for none
+    controller_joints: ['']   # the controller's joint order; [''] = the URDF's
 
 robot_driver_sim:
   ros__parameters:

@@ -97,6 +97,9 @@ class ParameterSpec:
         return None
 
 
+CONTROLLER_TOPIC = 'forward_position_controller/commands'
+"""Where ros2_control's forward_position_controller takes streamed positions (relative)."""
+
 MAX_TIMEOUT_S = 0.5
 """Largest ``obstacle_timeout`` and ``stale_timeout``, s.
 
@@ -186,6 +189,13 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('input_log', '', 'JSON-lines file to write every input and cycle the '
                       'supervisor sees, for an exact offline replay; empty for none',
                       read_only=True),
+        ParameterSpec('controller_topic', CONTROLLER_TOPIC,
+                      'std_msgs/Float64MultiArray position commands for a ros2_control '
+                      'forward_position_controller, sent with every /joint_command; empty '
+                      'for none', read_only=True),
+        ParameterSpec('controller_joints', [''],
+                      "URDF joint names in the controller's order (its 'joints' parameter); "
+                      "[''] for the URDF's order", read_only=True),
     ),
     'robot_driver_sim': (
         ParameterSpec('rate', 125.0, 'joint_states publishing rate [Hz]', 1.0, 2000.0,

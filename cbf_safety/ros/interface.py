@@ -45,7 +45,8 @@ from dataclasses import dataclass
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-from cbf_safety.experiment.parameters import NODES, PARAMETERS, SHARED_PARAMETERS, specs_for
+from cbf_safety.experiment.parameters import (CONTROLLER_TOPIC, NODES, PARAMETERS,
+                                              SHARED_PARAMETERS, specs_for)
 
 __all__ = ['JOINT_COMMAND', 'JOINT_STATES', 'ROBOT_DESCRIPTION', 'OBSTACLE_STATE',
            'PREDICTED_JOINT_STATES', 'PREDICTED_OBSTACLE_STATE', 'NOMINAL_ACCEL', 'BARRIER',
@@ -75,6 +76,9 @@ MARKERS = 'safety_filter/markers'
 """/safety_filter/markers: the filter's RViz markers."""
 TIMING = 'safety_filter/timing'
 """/safety_filter/timing: the mocap sample behind each command."""
+CONTROLLER_COMMANDS = CONTROLLER_TOPIC
+"""/forward_position_controller/commands: the commands for ros2_control (the default of the
+filter's ``controller_topic`` parameter)."""
 
 DIAGNOSTICS = '/diagnostics'
 """Absolute: the diagnostic aggregator's convention, one topic for the whole system."""
@@ -122,6 +126,7 @@ class Topic:
         qos: the name of the profile above (``STATE_QOS``, ...).
         publishers: the nodes that publish it.
         subscribers: the nodes that subscribe to it.
+        parameter: the parameter that names it, where one does (the name is its default).
     """
 
     name: str
@@ -129,6 +134,7 @@ class Topic:
     qos: str
     publishers: tuple[str, ...]
     subscribers: tuple[str, ...]
+    parameter: str = ''
 
 
 TOPICS: tuple[Topic, ...] = (
@@ -148,6 +154,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic(BARRIER, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS', ('safety_filter',), ()),
     Topic(MARKERS, 'visualization_msgs/msg/MarkerArray', 'STATE_QOS', ('safety_filter',), ()),
     Topic(TIMING, 'sensor_msgs/msg/TimeReference', 'STATE_QOS', ('safety_filter',), ()),
+    Topic(CONTROLLER_COMMANDS, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS',
+          ('safety_filter',), (), parameter='controller_topic'),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', 'STATE_QOS',
           ('obstacle_tracker', 'safety_filter', 'robot_driver_sim'), ()),
     Topic(CLOCK, 'rosgraph_msgs/msg/Clock', 'CLOCK_QOS', ('bag_player',), ()),

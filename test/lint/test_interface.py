@@ -16,6 +16,7 @@ from cbf_safety.ros import interface
 ROOT = Path(__file__).resolve().parents[2]
 NODES = ROOT / 'cbf_safety' / 'ros' / 'nodes'
 DOC = (ROOT / 'docs' / 'INTERFACES.md').read_text()
+BY_PARAMETER = {t.parameter: t.name for t in interface.TOPICS if t.parameter}
 
 
 def _short(msgtype: str) -> str:
@@ -43,12 +44,17 @@ def used() -> set[tuple[str, str, str, str, str]]:
                 continue
             args = call.args
             topic = args[1]
-            if not (isinstance(topic, ast.Attribute) and isinstance(topic.value, ast.Name)
+            if (isinstance(topic, ast.Subscript) and isinstance(topic.slice, ast.Constant)
+                    and topic.slice.value in BY_PARAMETER):
+                name = BY_PARAMETER[topic.slice.value]  # named by a parameter: its default
+            elif (isinstance(topic, ast.Attribute) and isinstance(topic.value, ast.Name)
                     and topic.value.id == 'interface'):
-                continue  # a topic from a parameter (mocap inputs, bag topics)
+                name = getattr(interface, topic.attr)
+            else:
+                continue  # a topic from a parameter the table does not list (mocap, bags)
             qos = args[-1].id if isinstance(args[-1], ast.Name) else ast.unparse(args[-1])
             kind = 'pub' if call.func.attr == 'create_publisher' else 'sub'
-            rows.add((path.stem, kind, getattr(interface, topic.attr), args[0].id, qos))
+            rows.add((path.stem, kind, name, args[0].id, qos))
     return rows
 
 
@@ -81,3 +87,11 @@ def test_the_document_lists_every_topic_at_its_nodes() -> None:
 def test_only_the_two_system_topics_are_absolute() -> None:
     absolute = {t.name for t in interface.TOPICS if t.name.startswith('/')}
     assert absolute == {'/diagnostics', '/clock'}
+
+
+def test_a_topic_named_by_a_parameter_is_that_parameters_default() -> None:
+    for topic in interface.TOPICS:
+        if topic.parameter:
+            for node in topic.publishers + topic.subscribers:
+                specs = {s.name: s for s in interface.specs_for(node)}
+                assert specs[topic.parameter].default == topic.name, (node, topic.parameter)

@@ -130,6 +130,8 @@ def test_every_node_declares_its_parameters_and_stops_cleanly_on_sigint(ros, tmp
 @pytest.mark.parametrize('node, override, named', [
     ('safety_filter', 'control_points:=[nope, elbow, forearm_mid, wrist, flange]', "'nope'"),
     ('safety_filter', 'gamma:=0.0', 'gamma must be > 0'),
+    ('safety_filter', 'controller_joints:=[joint_1, joint_2, joint_3, joint_4, joint_5, J6]',
+     'unknown: J6'),
     ('robot_driver_sim', 'robot_description:=/nonexistent/arm.urdf', '/nonexistent/arm.urdf'),
 ])
 def test_a_bad_parameter_at_start_exits_2_with_one_line(ros, node, override, named):

@@ -10,7 +10,10 @@ the QP of eq. (18), or a brake when inputs are stale (``obstacle_timeout``), an 
 unconfirmed or conflicting, or another node publishes commands; the chain re-anchored to
 the robot when it lost touch with it. See the supervisor's module for the rules. The
 command goes out on ``/joint_command`` (positions and velocities in URDF order, what
-FANUC's Remote Motion Interface would stream), h per control point on
+FANUC's Remote Motion Interface would stream, and what Isaac Sim and the topic-based
+ros2_control hardware take) and, as the same positions in the order of
+``controller_joints``, on ``controller_topic`` (``std_msgs/Float64MultiArray`` for a
+ros2_control ``forward_position_controller``; empty for none); h per control point on
 ``/safety_filter/barrier``.
 
 ``/diagnostics`` (10 Hz) summarises the cycles since the last report: level OK (every QP
@@ -116,6 +119,29 @@ PUBLISHER_CHECK_PERIOD_S = 0.1
 _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus.ERROR}
 
 
+def controller_order(names: list[str], joint_names: list[str]) -> np.ndarray:
+    """Indices into the URDF-ordered command of the controller's joints (``controller_joints``).
+
+    ``['']`` (or no names) is the URDF's order. Otherwise the names must be the URDF's
+    joints, each once, in the order of the controller's ``joints`` parameter.
+
+    Raises:
+        ConfigError: A name that is not a joint of the URDF, a repeated or a missing one.
+    """
+    given = [name for name in names if name]
+    if not given:
+        return np.arange(len(joint_names))
+    unknown = [name for name in given if name not in joint_names]
+    missing = [name for name in joint_names if name not in given]
+    if unknown or missing or len(given) != len(joint_names):
+        raise ConfigError(
+            f'controller_joints must name each URDF joint once ({", ".join(joint_names)}); '
+            + '; '.join(filter(None, [unknown and f'unknown: {", ".join(unknown)}',
+                                      missing and f'missing: {", ".join(missing)}',
+                                      not unknown and not missing and 'repeated names'])))
+    return np.array([joint_names.index(name) for name in given])
+
+
 class SafetyFilterNode(CbfNode):
     """Runs the supervisor and eq. (18) at ``rate``; publishes ``/joint_command``."""
 
@@ -161,6 +187,10 @@ class SafetyFilterNode(CbfNode):
                                                  STATE_QOS)
         self.timing_pub = self.create_publisher(TimeReference, interface.TIMING,
                                                 STATE_QOS)
+        self.controller_order = controller_order(values['controller_joints'], self.joint_names)
+        self.controller_pub = (self.create_publisher(Float64MultiArray,
+                                                     values['controller_topic'], STATE_QOS)
+                               if values['controller_topic'] else None)
         # Stamps of the tracker's estimates, to find the sample behind each prediction.
         self._estimates: deque[tuple[TimeMsg, MotionKey]] = deque(maxlen=SOURCE_HISTORY)
         self._prediction_key: MotionKey | None = None  # its sample not found yet
@@ -311,6 +341,9 @@ class SafetyFilterNode(CbfNode):
         self.last_command = command
         command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
         self.command_pub.publish(command_msg)
+        if self.controller_pub is not None:
+            self.controller_pub.publish(Float64MultiArray(
+                data=command.q[self.controller_order].tolist()))
         timing = TimeReference()
         timing.header.stamp = command_msg.header.stamp
         if decision.status == 'stale':
