@@ -1,50 +1,77 @@
-"""Start the experiment's nodes with config/experiment.yaml (paper Fig. 11).
+"""Run the experiment's nodes on a bag (paper Fig. 11); end when the bag is played.
 
     ros2 launch cbf_safety experiment.launch.py
-    ros2 launch cbf_safety experiment.launch.py bag:=/path/to/bag gamma:=10.0 record:=/tmp/out
+    ros2 launch cbf_safety experiment.launch.py bag:=/path/to/bag gamma:=10 record:=/tmp/out
 
-Every node of the pipeline runs as its own process with the installed parameter file; the
-bag player replays the bundled ``walk_around`` recording (or ``bag:=``) on the obstacle
-topic, and, with ``record:=FOLDER``, the recorder writes the run as rosbag2 MCAP.
-``cbf_safety demo`` does the same without ROS 2's launch tools.
+Every node of the pipeline runs as its own process; the bag player replays the bundled
+``walk_around`` recording (or ``bag:=``) on its obstacle topic, and with ``record:=FOLDER``
+the recorder writes the run as rosbag2 MCAP (the player waits for it). When the bag is
+played the launch ends: every node gets SIGINT, the recorder closes its bag.
+
+The arguments go into one parameter file with a section per node
+(:func:`cbf_safety.ros.experiment_run.launch_parameter_file`, the set-up ``cbf_safety demo``
+uses): a value handed to launch_ros as a dict would land under ``/**``, which the package
+file's node sections override. ``gamma:=10`` and ``gamma:=10.0`` are the same number; a
+value that is not a number, a bag that cannot be read or a record folder that exists ends
+the launch at once with one line saying why.
 """
 
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
-from launch_ros.actions import Node
-from launch_ros.substitutions import FindPackageShare
+import tempfile
+from pathlib import Path
 
-PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
-            'safety_filter')
-RECORDED = ['/vicon/box/box', '/joint_states', '/joint_command', '/obstacle/state',
-            '/predicted/joint_states', '/predicted/obstacle_state', '/safety_filter/barrier',
-            '/nominal/accel', '/safety_filter/markers', '/diagnostics', '/robot_description']
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import (DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction,
+                            RegisterEventHandler)
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from cbf_safety.core.errors import BadInputError
+from cbf_safety.ros.experiment_run import PIPELINE, launch_parameter_file
+
+
+def _nodes(context):
+    """Write the run's parameter file from the arguments and return the node actions."""
+    share = Path(get_package_share_directory('cbf_safety'))
+    folder = Path(tempfile.mkdtemp(prefix='cbf_safety_launch_'))
+    try:
+        params, recorded = launch_parameter_file(
+            share, LaunchConfiguration('bag').perform(context),
+            LaunchConfiguration('gamma').perform(context),
+            LaunchConfiguration('record').perform(context), folder)
+    except BadInputError as err:
+        return [LogInfo(msg=f'cbf_safety: {err}'),
+                EmitEvent(event=Shutdown(reason=f'bad launch argument: {err}'))]
+    names = [*PIPELINE, *(['bag_recorder'] if recorded else [])]
+    nodes = [Node(package='cbf_safety', executable=name, name=name, output='screen',
+                  parameters=[str(params)]) for name in names]
+    player = Node(package='cbf_safety', executable='bag_player', name='bag_player',
+                  output='screen', parameters=[str(params)])
+    done = RegisterEventHandler(OnProcessExit(
+        target_action=player,
+        on_exit=[LogInfo(msg='cbf_safety: the bag is played; stopping every node'),
+                 EmitEvent(event=Shutdown(reason='bag played'))]))
+    # A node that ends by itself (a start value it refuses, a crash) ends the run: the rest
+    # of the pipeline without it would only brake.
+    lost = [RegisterEventHandler(OnProcessExit(
+        target_action=node, on_exit=[EmitEvent(event=Shutdown(reason=f'{name} exited'))]))
+        for node, name in zip(nodes, names)]
+    return [LogInfo(msg=f'cbf_safety: parameters in {params}'), *nodes, player, done, *lost]
 
 
 def generate_launch_description() -> LaunchDescription:
-    """Declare the arguments and the nodes."""
-    share = FindPackageShare('cbf_safety')
-    params = PathJoinSubstitution([share, 'config', 'experiment.yaml'])
-    bag = LaunchConfiguration('bag')
-    gamma = LaunchConfiguration('gamma')
-    record = LaunchConfiguration('record')
-    arguments = [
-        DeclareLaunchArgument('bag', default_value=PathJoinSubstitution(
-            [share, 'bags', 'walk_around']), description='rosbag2 folder to play'),
-        DeclareLaunchArgument('gamma', default_value='5.0', description='CBF gain [1/s]'),
+    """Declare the arguments; the nodes are made from their values at launch time."""
+    return LaunchDescription([
+        DeclareLaunchArgument('bag', default_value='',
+                              description='rosbag2 folder or .mcap file to play '
+                                          '(default: the bundled walk_around)'),
+        DeclareLaunchArgument('gamma', default_value='',
+                              description='CBF gain gamma [1/s] (default: the parameter '
+                                          "file's, 5.0)"),
         DeclareLaunchArgument('record', default_value='',
-                              description='folder to record the run to (empty: no recording)'),
-    ]
-    nodes = [Node(package='cbf_safety', executable=name, name=name, output='screen',
-                  parameters=[params]) for name in PIPELINE if name != 'safety_filter']
-    nodes.append(Node(package='cbf_safety', executable='safety_filter', name='safety_filter',
-                      output='screen', parameters=[params, {'gamma': gamma}]))
-    nodes.append(Node(package='cbf_safety', executable='bag_recorder', name='bag_recorder',
-                      output='screen', parameters=[params, {'output': record,
-                                                            'topics': RECORDED}],
-                      condition=IfCondition(PythonExpression(["'", record, "' != ''"]))))
-    nodes.append(Node(package='cbf_safety', executable='bag_player', name='bag_player',
-                      output='screen', parameters=[params, {'bag': bag}]))
-    return LaunchDescription(arguments + nodes)
+                              description='folder to record the run to, must not exist '
+                                          '(default: no recording)'),
+        OpaqueFunction(function=_nodes),
+    ])

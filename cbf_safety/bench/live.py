@@ -65,6 +65,7 @@ import numpy as np
 from cbf_safety.bench.timing_probe import LiveSamples, TimingSubscriber
 from cbf_safety.experiment.paths import bundled_bag
 from cbf_safety.experiment.statistics import spread
+from cbf_safety.ros.experiment_run import PIPELINE
 from cbf_safety.ros.launcher import NodeProcesses
 
 RATES_HZ = (125.0, 500.0, 1000.0)
@@ -79,8 +80,6 @@ LATENCY_MARGIN_MS = 2.0
 """The latency target: p99 ≤ one control period plus this, ms."""
 
 BAG = 'walk_around'
-PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
-            'safety_filter')
 CONTROL_POINTS = 5
 """The experiment's control points (``safety_filter``'s default ``control_points``)."""
 START_TIMEOUT_S = 60.0
@@ -224,16 +223,15 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
 
 def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
              state_rate_hz: float | None) -> dict[str, Any]:
-    from cbf_safety.experiment.parameters import NODES, default_parameters, write_parameter_file
+    from cbf_safety.experiment.parameters import write_parameter_file
+    from cbf_safety.ros.experiment_run import run_parameters
     from cbf_safety.ros.live import StopSignals, wait_until_started
     load_before = [round(x, 2) for x in os.getloadavg()]
-    values = default_parameters()
+    values, _ = run_parameters(bag, None)
     values['safety_filter']['rate'] = float(rate_hz)
     values['robot_driver_sim']['rate'] = float(state_rate_hz or rate_hz)
-    values['obstacle_tracker']['input_topics'] = [topic]
-    values['bag_player']['bag'] = str(bag)
     param_file = out / 'parameters.yaml'
-    write_parameter_file(param_file, {n: values[n] for n in NODES})
+    write_parameter_file(param_file, values)
     domain = _domain(rate_hz)
     processes = NodeProcesses(domain, out / 'logs')
     subscriber: TimingSubscriber | None = None

@@ -33,17 +33,12 @@ from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask
 from cbf_safety.core.supervisor import STATUSES
 from cbf_safety.experiment.bag_io import read_obstacle_recording
 from cbf_safety.experiment.closed_loop import ExperimentConfig
-from cbf_safety.experiment.parameters import (NODES, default_parameters, experiment_config,
-                                              load_parameter_file, write_parameter_file)
+from cbf_safety.experiment.parameters import experiment_config, write_parameter_file
 from cbf_safety.experiment.paths import bundled_bag, default_out
 from cbf_safety.experiment.statistics import spread
+from cbf_safety.ros.experiment_run import PIPELINE, run_parameters
 from cbf_safety.ros.launcher import NodeProcesses
 
-PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
-            'safety_filter')
-RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/joint_states',
-            '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
-            '/safety_filter/markers', '/diagnostics', '/robot_description')
 START_TIMEOUT_S = 60.0
 """Longest wait for the nodes' start lines, s."""
 
@@ -122,29 +117,12 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
         RuntimeError: A node exited at start, or the player did not finish in time.
         KeyboardInterrupt: SIGINT, SIGTERM or SIGHUP; every node was stopped first.
     """
-    recording = read_obstacle_recording(bag)  # refuses a bad bag before anything starts
-    values = load_parameter_file(params) if params is not None else default_parameters()
-    if gamma is not None:
-        values['safety_filter']['gamma'] = float(gamma)
-    if delay is not None:
-        for node in ('robot_driver_sim', 'delay_predictor', 'safety_filter'):
-            values[node]['delay'] = float(delay)
-    if not use_predictor:  # the ablation: predict nothing, plan on the measured state
-        values['delay_predictor']['delay'] = 0.0
-        values['safety_filter']['delay'] = 0.0
-    values['obstacle_tracker']['input_topics'] = [recording.topic]
     out = Path(out).resolve()  # the nodes run in their log folder: every path absolute
-    bag = Path(bag).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     result = out / 'result'
-    if result.exists():
-        raise BadInputError(f'{result} exists already; choose another --out')
-    values['bag_recorder'].update(output=str(result),
-                                  topics=[recording.topic, *RECORDED])
-    # The recorder subscribes only once it sees the player's publisher: wait for it too.
-    values['bag_player'].update(bag=str(bag), min_subscribers=2)
+    values, recording = run_parameters(bag, result, params, gamma, delay, use_predictor)
+    out.mkdir(parents=True, exist_ok=True)
     param_file = out / 'parameters.yaml'
-    write_parameter_file(param_file, {n: values[n] for n in NODES})
+    write_parameter_file(param_file, values)
 
     domain = caller_domain()
     processes = NodeProcesses(domain, out / 'logs')
@@ -163,7 +141,8 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
         raise KeyboardInterrupt(stop.requested)
     config = experiment_config(values)
     summary = summary_from_result_bag(result, config, recording.topic)
-    summary.update({'bag': str(bag), 'delay_s': config.delay_s, 'predictor': use_predictor,
+    summary.update({'bag': str(Path(bag).resolve()), 'delay_s': config.delay_s,
+                    'predictor': use_predictor,
                     'replay': 'realtime'})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
