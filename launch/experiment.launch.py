@@ -6,7 +6,9 @@
 Every node of the pipeline runs as its own process; the bag player replays the bundled
 ``walk_around`` recording (or ``bag:=``) on its obstacle topic, and with ``record:=FOLDER``
 the recorder writes the run as rosbag2 MCAP (the player waits for it). When the bag is
-played the launch ends: every node gets SIGINT, the recorder closes its bag.
+played the launch ends: every node gets SIGINT, the recorder closes its bag. ``rviz:=true``
+adds RViz2 with ``config/rviz/experiment.rviz``, robot_state_publisher and the world ->
+base_link transform (from a ROS install: they are not part of this package).
 
 The arguments go into one parameter file with a section per node
 (:func:`cbf_safety.ros.experiment_run.launch_parameter_file`, the set-up ``cbf_safety demo``
@@ -58,7 +60,24 @@ def _nodes(context):
     lost = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=[EmitEvent(event=Shutdown(reason=f'{name} exited'))]))
         for node, name in zip(nodes, names)]
-    return [LogInfo(msg=f'cbf_safety: parameters in {params}'), *nodes, player, done, *lost]
+    views = _views(share) if LaunchConfiguration('rviz').perform(context) == 'true' else []
+    return [LogInfo(msg=f'cbf_safety: parameters in {params}'), *nodes, player, done, *lost,
+            *views]
+
+
+def _views(share):
+    """RViz2 with the package's config, and the TF it needs (the arm's links, world)."""
+    urdf = (share / 'urdf' / 'fanuc_cr15ia_like.urdf').read_text()
+    return [
+        Node(package='robot_state_publisher', executable='robot_state_publisher',
+             name='robot_state_publisher', output='screen',
+             parameters=[{'robot_description': urdf}]),
+        Node(package='tf2_ros', executable='static_transform_publisher',
+             name='world_to_base_link', output='screen',
+             arguments=['--frame-id', 'world', '--child-frame-id', 'base_link']),
+        Node(package='rviz2', executable='rviz2', name='rviz2', output='screen',
+             arguments=['-d', str(share / 'config' / 'rviz' / 'experiment.rviz')]),
+    ]
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -73,5 +92,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('record', default_value='',
                               description='folder to record the run to, must not exist '
                                           '(default: no recording)'),
+        DeclareLaunchArgument('rviz', default_value='false', choices=['true', 'false'],
+                              description='also start RViz2 with config/rviz/experiment.rviz '
+                                          '(and robot_state_publisher for the TF)'),
         OpaqueFunction(function=_nodes),
     ])

@@ -1,11 +1,12 @@
-"""The live experiment's set-up, in one place for ``cbf_safety demo``, ``replay --realtime``,
-the live bench and ``ros2 launch cbf_safety experiment.launch.py``.
+"""The live experiment's set-up, one for the demo, the realtime replay, the bench and launch.
 
-Which nodes run, which topics the recorder keeps, and the one parameter file they all read:
-node sections only (no ``/**``), every value explicit. rcl applies a node's own section over
-any ``/**`` value, so a value given as a launch argument or a ``-p`` rule for all nodes
-would lose against the package's parameter file; written into the node's own section it
-cannot. Plain Python (no rclpy, no launch), so it is tested without either.
+``cbf_safety demo``, ``cbf_safety replay --realtime``, the live bench and ``ros2 launch
+cbf_safety experiment.launch.py`` share it: which nodes run, which topics the recorder
+keeps, and the one parameter file they all read: node sections only (no ``/**``), every
+value explicit. rcl applies a node's own section over any ``/**`` value, so a value given
+as a launch argument or a ``-p`` rule for all nodes would lose against the package's
+parameter file; written into the node's own section it cannot. Plain Python (no rclpy, no
+launch), so it is tested without either.
 """
 
 from __future__ import annotations
@@ -90,8 +91,9 @@ def number_argument(name: str, text: str, unit: str) -> float:
 
 def launch_parameter_file(share: Path, bag: str, gamma: str, record: str,
                           folder: Path) -> tuple[Path, bool]:
-    """Write the parameter file of ``experiment.launch.py``'s arguments; return it and
-    whether the run is recorded.
+    """Write the parameter file of ``experiment.launch.py``'s arguments.
+
+    Returns the file and whether the run is recorded.
 
     Args:
         share: the package's share folder (its ``config/experiment.yaml`` is the base).

@@ -94,12 +94,16 @@ def test_the_launch_file_passes_only_the_written_file_to_every_node() -> None:
     nodes = [call for call in ast.walk(tree) if isinstance(call, ast.Call)
              and isinstance(call.func, ast.Name) and call.func.id == 'Node']
     assert nodes
-    for call in nodes:
+    ours = [call for call in nodes if ast.unparse(
+        {k.arg: k.value for k in call.keywords}['package']) == "'cbf_safety'"]
+    for call in ours:
         keywords = {k.arg: k.value for k in call.keywords}
         assert ast.unparse(keywords['parameters']) == '[str(params)]'
-        assert ast.unparse(keywords['package']) == "'cbf_safety'"
-    names = {ast.unparse(k.value) for call in nodes for k in call.keywords if k.arg == 'name'}
+    names = {ast.unparse(k.value) for call in ours for k in call.keywords if k.arg == 'name'}
     assert names == {'name', "'bag_player'"}  # the pipeline's names come from PIPELINE
+    viewers = {ast.unparse(k.value) for call in nodes for k in call.keywords
+               if k.arg == 'package'} - {"'cbf_safety'"}
+    assert viewers == {"'robot_state_publisher'", "'tf2_ros'", "'rviz2'"}  # rviz:=true
     source = LAUNCH.read_text()
     assert 'launch_parameter_file' in source and 'OnProcessExit' in source
     assert set(PIPELINE) < set(NODES)

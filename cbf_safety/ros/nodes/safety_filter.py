@@ -120,7 +120,7 @@ _LEVELS = {0: DiagnosticStatus.OK, 1: DiagnosticStatus.WARN, 2: DiagnosticStatus
 
 
 def controller_order(names: list[str], joint_names: list[str]) -> np.ndarray:
-    """Indices into the URDF-ordered command of the controller's joints (``controller_joints``).
+    """Return the indices into the URDF-ordered command of the controller's joints.
 
     ``['']`` (or no names) is the URDF's order. Otherwise the names must be the URDF's
     joints, each once, in the order of the controller's ``joints`` parameter.
