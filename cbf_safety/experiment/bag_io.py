@@ -6,9 +6,15 @@ an :class:`ObstacleRecording` of numpy arrays (seconds, metres). Every problem w
 file is reported as one :class:`~cbf_safety.core.errors.BadInputError` line; no library
 traceback escapes.
 
-Writing: :class:`ResultBagWriter` writes a rosbag2 folder (``metadata.yaml`` + one zstd
-chunk-compressed ``.mcap``, metadata version 9 as ROS 2 Jazzy writes it) that ``ros2 bag``,
-the ``mcap`` tools and Foxglove read.
+Writing: :class:`ResultBagWriter` writes a rosbag2 folder: ``metadata.yaml`` (version 9,
+``ros_distro: jazzy``, laid out as rosbag2 0.26 writes it) and one zstd chunk-compressed
+``.mcap`` written with the ``mcap`` library the way rosbag2 Jazzy's MCAP storage plugin
+writes it: profile ``ros2``; per channel the metadata ``offered_qos_profiles`` (the QoS as
+YAML) and ``topic_type_hash`` (the RIHS01 type hash); a ``rosbag2`` metadata record with
+the serialized bag metadata; the summary CRC. Beyond rosbag2's defaults (its chunk and
+data-section CRCs are 0), every chunk carries the CRC of its records and the data section
+one of its bytes. So the ``.mcap`` alone tells ``ros2 bag``, the ``mcap`` CLI and Foxglove
+everything.
 
 Neither part imports rclpy; messages are ``rosbags`` typestore objects (ROS 2 Jazzy store).
 """
@@ -17,17 +23,23 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
+import json
 import os
+import re
+import sys
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
-from rosbags.interfaces import (Connection, Qos, QosDurability, QosHistory, QosLiveliness,
-                                QosReliability, QosTime)
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+import yaml
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
+from mcap.writer import Writer as McapWriter
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from cbf_safety.core.errors import BadInputError, one_line
 
@@ -40,25 +52,140 @@ DEFAULT_OBSTACLE_TOPIC = '/vicon/box/box'
 ROSBAG2_VERSION = 9
 """rosbag2 metadata version written (the one ROS 2 Jazzy's rosbag2 0.26 writes)."""
 
+ROS_DISTRO = 'jazzy'
+"""``ros_distro`` written in the metadata (the distribution of the message definitions)."""
+
+MCAP_PROFILE = 'ros2'
+"""The MCAP header profile of rosbag2 files."""
+
+CHUNK_SIZE = 1 << 20
+"""Uncompressed bytes after which an MCAP chunk is closed."""
+
 _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 # rmw's "infinite" duration as rosbag2 (Jazzy) stores it in offered_qos_profiles.
-_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+_INFINITE = {'sec': 9223372036, 'nsec': 854775807}
+_RIHS01 = re.compile(r'RIHS01_[0-9a-f]{64}')
+# rosidl maps a .msg ``char`` to IDL ``uint8``: the type description (and its hash) has a
+# uint8 there. The schema spells it so; then its REP-2011 hash is the one rosidl computes.
+_CHAR_FIELD = re.compile(r'^char(?=[\s\[])', re.MULTILINE)
+_IDL_HEADER = '=' * 80 + '\nIDL: '
+_NO_MESSAGE_TIME = 2**63 - 1  # rosbag2's starting_time of a bag without messages
 
 
-def _qos(latched: bool) -> Qos:
-    """Return the offered QoS recorded for a topic (transient_local when latched)."""
-    return Qos(
-        history=QosHistory.KEEP_LAST,
-        depth=1 if latched else 10,
-        reliability=QosReliability.RELIABLE,
-        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-        deadline=_INFINITE,
-        lifespan=_INFINITE,
-        liveliness=QosLiveliness.AUTOMATIC,
-        liveliness_lease_duration=_INFINITE,
-        avoid_ros_namespace_conventions=False,
-    )
+def offered_qos(latched: bool) -> dict[str, Any]:
+    """Return the offered QoS recorded for a topic, as rosbag2 Jazzy serializes a profile.
+
+    Keys in rosbag2's order; reliable, keep_last 10, volatile, or, when latched,
+    transient_local with depth 1 (what ``ros2 bag play`` needs to re-publish it latched).
+    """
+    return {
+        'history': 'keep_last',
+        'depth': 1 if latched else 10,
+        'reliability': 'reliable',
+        'durability': 'transient_local' if latched else 'volatile',
+        'deadline': dict(_INFINITE),
+        'lifespan': dict(_INFINITE),
+        'liveliness': 'automatic',
+        'liveliness_lease_duration': dict(_INFINITE),
+        'avoid_ros_namespace_conventions': False,
+    }
+
+
+class _Rosbag2Dumper(yaml.SafeDumper):
+    """yaml-cpp's block layout (sequences indented under their key), never aliases."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        """Indent block sequences inside mappings, as yaml-cpp does."""
+        super().increase_indent(flow, False)
+
+    def ignore_aliases(self, data: Any) -> bool:
+        """Write repeated values out (rosbag2 readers expect no anchors)."""
+        return True
+
+
+def _yaml(data: Any) -> str:
+    """Dump as rosbag2 (yaml-cpp) does: block style, keys in the given order, no wrapping."""
+    return yaml.dump(data, Dumper=_Rosbag2Dumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True, width=2**31 - 1)
+
+
+def _share_prefixes() -> list[Path]:
+    """Install prefixes whose ``share/`` may hold ROS interface files: ament's, then ours."""
+    prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                if p]
+    return [*prefixes, Path(sys.prefix)]
+
+
+@functools.lru_cache(maxsize=None)
+def installed_type_hash(msgtype: str) -> str | None:
+    """Return the RIHS01 type hash the installed interface package declares, if any.
+
+    Every ROS 2 interface package (since Iron) installs ``share/<pkg>/msg/<Type>.json``,
+    the type description that rosidl generated together with its REP-2011 hash: the hash
+    rmw advertises for the type on the graph and rosbag2 records. The AMENT_PREFIX_PATH
+    prefixes are searched, then this interpreter's (where the ROS wheels install).
+
+    Args:
+        msgtype: Full type name, e.g. ``'sensor_msgs/msg/JointState'``.
+
+    Returns:
+        ``'RIHS01_<64 hex>'``, or None if no installed package describes the type.
+    """
+    parts = msgtype.split('/')
+    if len(parts) != 3 or not all(parts):
+        return None
+    package, kind, name = parts
+    for prefix in _share_prefixes():
+        path = prefix / 'share' / package / kind / f'{name}.json'
+        try:
+            hashes = json.loads(path.read_text(encoding='utf-8'))['type_hashes']
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        for entry in hashes if isinstance(hashes, list) else []:
+            if not isinstance(entry, dict) or entry.get('type_name') != msgtype:
+                continue
+            value = entry.get('hash_string')
+            if isinstance(value, str) and _RIHS01.fullmatch(value):
+                return value
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def _schema(msgtype: str) -> tuple[str, str, str]:
+    """Return a type's MCAP schema encoding and text, and the REP-2011 hash of that text.
+
+    The text is the ROS 2 Jazzy definition with its dependencies (the concatenated .msg
+    text ``ros2 bag record`` stores), except that a ``char`` field is spelled ``uint8``, the
+    type rosidl maps it to; so the hash, which rosbags' AnyReader recomputes from the
+    schema to check the bag's ``type_description_hash``, is the one rosidl computes.
+    """
+    text, _ = _TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+    if text.startswith(_IDL_HEADER):
+        return 'ros2idl', text, _TYPESTORE.hash_rihs01(msgtype)
+    text = _CHAR_FIELD.sub('uint8', text)
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(text, msgtype))
+    return 'ros2msg', text, store.hash_rihs01(msgtype)
+
+
+def type_description_hash(msgtype: str) -> str:
+    """Return the RIHS01 hash recorded for a message type (``topic_type_hash``).
+
+    The installed package's hash (:func:`installed_type_hash`) when there is one, as
+    rosbag2 records it; else the REP-2011 hash of the definition written as the schema
+    (the same value for every ROS 2 Jazzy type installed here; a unit test checks it).
+    """
+    return installed_type_hash(msgtype) or _schema(msgtype)[2]
+
+
+def _library() -> str:
+    """Return the MCAP header's library string: this package and its mcap writer."""
+    try:
+        ours = version('cbf_safety')
+    except PackageNotFoundError:
+        ours = 'unknown'
+    return f'cbf_safety/{ours} {LIBRARY_IDENTIFIER}'
 
 
 @dataclass(frozen=True)
@@ -216,7 +343,7 @@ def read_obstacle_recording(path: str | Path, topic: str | None = None) -> Obsta
         _close_quietly(reader)
 
     expected = sum(c.msgcount for c in connections)
-    if expected and len(stamps) != expected:  # rosbags writes no chunk CRCs: count instead
+    if expected and len(stamps) != expected:  # older bags have no chunk CRCs: count
         raise BadInputError(
             f'cannot read topic {chosen} from bag {path}: corrupted (read {len(stamps)} of '
             f'{expected} indexed messages)')
@@ -248,14 +375,27 @@ def read_obstacle_recording(path: str | Path, topic: str | None = None) -> Obsta
     )
 
 
+@dataclass
+class _Topic:
+    """A topic of the bag being written: its MCAP channel and what metadata.yaml says."""
+
+    name: str
+    msgtype: str
+    channel_id: int
+    qos: list[dict[str, Any]]
+    type_hash: str
+    count: int = 0
+
+
 class ResultBagWriter:
     """Write a rosbag2 MCAP folder: metadata.yaml (version 9) + one zstd-chunked .mcap.
 
     Messages are CDR-serialized ``rosbags`` typestore objects (ROS 2 Jazzy definitions,
-    whose message definitions and type hashes go into the file, so ``ros2 bag``, the
-    ``mcap`` CLI and Foxglove decode them). A latched topic is recorded with offered QoS
-    durability ``transient_local`` (depth 1), so ``ros2 bag play`` re-publishes it latched,
-    as ``/robot_description`` must be.
+    whose message definitions go into the file as ``ros2msg`` schemas, so ``ros2 bag``, the
+    ``mcap`` CLI and Foxglove decode them). Each channel carries, as rosbag2 Jazzy writes
+    them, ``offered_qos_profiles`` and ``topic_type_hash`` (:func:`type_description_hash`).
+    A latched topic is recorded with offered QoS durability ``transient_local`` (depth 1),
+    so ``ros2 bag play`` re-publishes it latched, as ``/robot_description`` must be.
 
     Use as a context manager; the bag is closed (metadata written) on exit, also when the
     block raises, so what was written stays readable.
@@ -274,17 +414,22 @@ class ResultBagWriter:
                 raise BadInputError(
                     f'refusing to write a bag into {folder}: it exists and is not an '
                     'empty folder')
-            folder.rmdir()  # rosbags creates the folder itself
         self._folder = folder
-        self._writer = Writer(folder, version=ROSBAG2_VERSION,
-                              storage_plugin=StoragePlugin.MCAP)
-        if compress:
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._path = folder / f'{folder.name}.mcap'
         try:
-            self._writer.open()
-        except Exception as err:
+            folder.mkdir(mode=0o755, parents=True, exist_ok=True)
+            self._stream = self._path.open('xb')
+        except OSError as err:
             raise BadInputError(f'cannot create bag {folder}: {one_line(err)}') from None
-        self._connections: dict[str, Connection] = {}
+        self._mcap = McapWriter(
+            self._stream, chunk_size=CHUNK_SIZE,
+            compression=CompressionType.ZSTD if compress else CompressionType.NONE,
+            enable_crcs=True, enable_data_crcs=True)
+        self._mcap.start(profile=MCAP_PROFILE, library=_library())
+        self._topics: dict[str, _Topic] = {}
+        self._schemas: dict[str, int] = {}
+        self._first_ns = _NO_MESSAGE_TIME
+        self._last_ns = 0
         self._closed = False
 
     @property
@@ -315,12 +460,22 @@ class ResultBagWriter:
                 type is unknown to the typestore.
         """
         self._check_open()
-        if topic in self._connections:
+        if topic in self._topics:
             raise BadInputError(f'topic {topic} was already added to bag {self._folder}')
         if msgtype not in _TYPESTORE.types:
             raise BadInputError(f'unknown message type {msgtype!r} for topic {topic}')
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=_TYPESTORE, offered_qos_profiles=[_qos(latched)])
+        schema_id = self._schemas.get(msgtype)
+        if schema_id is None:
+            encoding, text, _ = _schema(msgtype)
+            schema_id = self._mcap.register_schema(msgtype, encoding, text.encode())
+            self._schemas[msgtype] = schema_id
+        qos = [offered_qos(latched)]
+        type_hash = type_description_hash(msgtype)
+        channel_id = self._mcap.register_channel(
+            topic, 'cdr', schema_id, metadata={
+                'offered_qos_profiles': _yaml(qos).rstrip('\n'),
+                'topic_type_hash': type_hash})
+        self._topics[topic] = _Topic(topic, msgtype, channel_id, qos, type_hash)
 
     def write(self, topic: str, stamp_ns: int, message: Any) -> None:
         """Serialize (CDR) and write one message.
@@ -334,17 +489,12 @@ class ResultBagWriter:
             BadInputError: The bag is closed, the topic unknown, or the message of
                 another type.
         """
-        self._check_open()
-        conn = self._connections.get(topic)
-        if conn is None:
-            raise BadInputError(
-                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
+        entry = self._topic(topic)
         msgtype = getattr(message, '__msgtype__', type(message).__name__)
-        if msgtype != conn.msgtype:
+        if msgtype != entry.msgtype:
             raise BadInputError(
-                f'message of type {msgtype} written to topic {topic} of type {conn.msgtype}')
-        data = _TYPESTORE.serialize_cdr(message, conn.msgtype)
-        self._writer.write(conn, int(stamp_ns), data)
+                f'message of type {msgtype} written to topic {topic} of type {entry.msgtype}')
+        self._add(entry, int(stamp_ns), bytes(_TYPESTORE.serialize_cdr(message, entry.msgtype)))
 
     def write_raw(self, topic: str, stamp_ns: int, data: bytes) -> None:
         """Write one message that is already CDR-serialized, untouched.
@@ -361,12 +511,7 @@ class ResultBagWriter:
         Raises:
             BadInputError: The bag is closed or the topic unknown.
         """
-        self._check_open()
-        conn = self._connections.get(topic)
-        if conn is None:
-            raise BadInputError(
-                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
-        self._writer.write(conn, int(stamp_ns), bytes(data))
+        self._add(self._topic(topic), int(stamp_ns), bytes(data))
 
     def message(self, msgtype: str, **fields: Any) -> Any:
         """Construct a typestore message; omitted fields take ROS defaults (0, '', []).
@@ -413,24 +558,74 @@ class ResultBagWriter:
 
         A recorder calls this about once a second: if it is then killed (SIGKILL, power
         loss) before :meth:`close`, the file lacks only its summary and metadata.yaml, and
-        ``cbf_safety bag-repair`` recovers every flushed message. (rosbags keeps the pending
-        chunk in memory; closing it early is what its own writer does when a chunk is full.)
+        ``cbf_safety bag-repair`` recovers every flushed message.
         """
         self._check_open()
-        storage = getattr(self._writer, 'storage', None)
-        chunk = getattr(storage, 'chunk', None)
-        if chunk is not None and getattr(chunk, 'msgs', None):
-            storage.close_chunk()
-        stream = getattr(storage, 'bio', None)
-        if stream is not None:
-            stream.flush()
-            os.fsync(stream.fileno())
+        self._mcap.flush()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
 
     def close(self) -> None:
         """Finish the bag (write the MCAP summary and metadata.yaml); idempotent."""
-        if not self._closed:
-            self._closed = True
-            self._writer.close()
+        if self._closed:
+            return
+        self._closed = True
+        info = self._bag_information()
+        try:
+            self._mcap.flush()  # the last chunk, then (as rosbag2 Jazzy's MCAP plugin
+            # does) the bag metadata in the file itself, so the .mcap alone has it.
+            self._mcap.add_metadata('rosbag2', {'serialized_metadata': _yaml(info)})
+            self._mcap.finish()
+        finally:
+            self._stream.close()
+        text = _yaml({'rosbag2_bagfile_information': info})
+        tmp = self._folder / 'metadata.yaml.tmp'
+        tmp.write_text(text, encoding='utf-8')
+        tmp.replace(self._folder / 'metadata.yaml')
+
+    def _bag_information(self) -> dict[str, Any]:
+        """Return rosbag2's BagMetadata (version 9), keys in rosbag2 Jazzy's order."""
+        count = sum(t.count for t in self._topics.values())
+        duration = {'nanoseconds': max(0, self._last_ns - self._first_ns) if count else 0}
+        start = {'nanoseconds_since_epoch': self._first_ns}
+        return {
+            'version': ROSBAG2_VERSION,
+            'storage_identifier': 'mcap',
+            'duration': duration,
+            'starting_time': start,
+            'message_count': count,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': t.name, 'type': t.msgtype,
+                                    'serialization_format': 'cdr',
+                                    'offered_qos_profiles': t.qos,
+                                    'type_description_hash': t.type_hash},
+                 'message_count': t.count}
+                for t in self._topics.values()],
+            'compression_format': '',  # chunk compression lives inside the MCAP file
+            'compression_mode': '',
+            'relative_file_paths': [self._path.name],
+            'files': [{'path': self._path.name, 'starting_time': dict(start),
+                       'duration': dict(duration), 'message_count': count}],
+            'custom_data': None,
+            'ros_distro': ROS_DISTRO,
+        }
+
+    def _topic(self, topic: str) -> _Topic:
+        """Return the open bag's registered topic; raise BadInputError otherwise."""
+        self._check_open()
+        entry = self._topics.get(topic)
+        if entry is None:
+            raise BadInputError(
+                f'topic {topic} not added to bag {self._folder} (call add_topic first)')
+        return entry
+
+    def _add(self, entry: _Topic, stamp_ns: int, data: bytes) -> None:
+        """Append one serialized message (log and publish time both the bag time)."""
+        self._mcap.add_message(entry.channel_id, log_time=stamp_ns, data=data,
+                               publish_time=stamp_ns, sequence=0)
+        entry.count += 1
+        self._first_ns = min(self._first_ns, stamp_ns)
+        self._last_ns = max(self._last_ns, stamp_ns)
 
     def _check_open(self) -> None:
         if self._closed:

@@ -4,7 +4,9 @@ A recorder killed before it closed its bag leaves an MCAP file without its summa
 and often without ``metadata.yaml``; rosbags and ``ros2 bag`` refuse it. The data section is
 still a sequence of complete records up to the last flush (the recorder flushes every
 second), so this reads it front to back with the ``mcap`` stream reader, stops at the first
-incomplete record, and writes the schemas, channels and messages it found into a new, closed
+incomplete record or the first chunk whose CRC does not match its records (bags written by
+:class:`~cbf_safety.experiment.bag_io.ResultBagWriter` carry chunk CRCs; a chunk with CRC 0
+is not checked), and writes the schemas, channels and messages it found into a new, closed
 rosbag2 folder. Message bytes are copied untouched.
 """
 
@@ -54,7 +56,8 @@ def repair_bag(source: Path, target: Path) -> RepairReport:
     channels: dict[int, Channel] = {}
     with open(mcap_path, 'rb') as stream, ResultBagWriter(target) as writer:
         try:
-            for record in StreamReader(stream, record_size_limit=1 << 30).records:
+            for record in StreamReader(stream, record_size_limit=1 << 30,
+                                       validate_crcs=True).records:
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
