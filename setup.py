@@ -74,6 +74,7 @@ setup(
             'robot_driver_sim = cbf_safety.ros.nodes.robot_driver_sim:main',
             'bag_player = cbf_safety.ros.nodes.bag_player:main',
             'bag_recorder = cbf_safety.ros.nodes.bag_recorder:main',
+            'pipeline = cbf_safety.ros.nodes.pipeline:main',
         ],
     },
 )

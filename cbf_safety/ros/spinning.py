@@ -7,14 +7,14 @@ import os
 import signal
 import sys
 import tempfile
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from cbf_safety.core.errors import CbfSafetyError, one_line
+from cbf_safety.core.errors import CbfSafetyError, ConfigError, one_line
 from cbf_safety.ros import node_parameters
 from cbf_safety.ros.interface import EXIT_BAD_INPUT
 
@@ -169,48 +169,112 @@ def create_node(factory: Callable[[], Node], name: str) -> Node | None:
         return None
 
 
-def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int:
-    """Run a node the Jazzy way until SIGINT/SIGTERM and return the process exit status.
+EXECUTORS = ('events', 'single')
+"""The executors a node process can run on (``CBF_SAFETY_EXECUTOR``), the default first."""
 
-    ``rclpy.init``, build the node (a bad parameter at start: one FATAL line, exit 2),
-    ``rclpy.spin``, and always ``destroy_node`` and ``try_shutdown``. A callback cut short by
-    the shutdown it raced with is not an error; a node that sets ``failure`` exits with its
-    ``failure_status`` (default 1). A SIGINT/SIGTERM that arrives while the node is being
-    built ends it there, exit 0: before ``rclpy.init`` rclpy would not see it (the node
-    would spin until SIGKILLed), after it the set-up fails on a context that is gone.
+
+def executor_choice() -> str:
+    """Return the executor asked for by ``CBF_SAFETY_EXECUTOR`` (default ``events``).
+
+    Raises:
+        ConfigError: Not one of :data:`EXECUTORS`.
+    """
+    choice = os.environ.get('CBF_SAFETY_EXECUTOR', '').strip() or EXECUTORS[0]
+    if choice not in EXECUTORS:
+        raise ConfigError(f'CBF_SAFETY_EXECUTOR must be one of {", ".join(EXECUTORS)}, '
+                          f'got {choice!r}')
+    return choice
+
+
+def _executor(choice: str, context: Any) -> Any:
+    """Build the executor: rclpy's EventsExecutor, or its SingleThreadedExecutor.
+
+    The EventsExecutor waits on the middleware's events instead of rebuilding a wait set on
+    every wake-up: measured here, a 500 Hz timer costs 80 µs of CPU per tick with it and
+    450 µs with the SingleThreadedExecutor. In this rclpy its ``spin()`` (and a
+    ``spin_once()`` without a timeout) waits until ``time_point::max()``, which overflows:
+    the loop then spins at 100 % and timers never fire. Waits of at most
+    :data:`SPIN_WAKE_S`, as :func:`spin_nodes` makes them, are unaffected.
+    """
+    if choice == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_node(node_class: type, name: str, args: list[str] | None = None) -> int:
+    """Run one node (:func:`spin_nodes`) and return the process exit status."""
+    return spin_nodes([(node_class, name)], args)
+
+
+def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None) -> int:
+    """Run nodes in this process on one executor until SIGINT/SIGTERM; return the exit status.
+
+    ``rclpy.init``, build each node (a bad parameter at start: one FATAL line, exit 2; the
+    nodes built so far are destroyed), spin them all on one executor
+    (:func:`executor_choice`), and always destroy them and ``try_shutdown``. A callback cut
+    short by the shutdown it raced with is not an error; a node that sets ``failure`` (and
+    shuts the context down) ends the process with its ``failure_status`` (default 1). A
+    SIGINT/SIGTERM that arrives while a node is being built ends it there, exit 0: before
+    ``rclpy.init`` rclpy would not see it (the node would spin until SIGKILLed), after it
+    the set-up fails on a context that
+    is gone.
+
+    Args:
+        nodes: ``(node class, name)`` per node, built in this order.
+        args: the process's arguments (default ``sys.argv``), ``--ros-args`` included: a
+            parameter file's node sections and ``-p node:name:=value`` rules reach each node
+            by its name.
     """
     node_parameters.COMMAND_LINE = list(sys.argv if args is None else args)
     shutdown = ShutdownRequest.install()
+    try:
+        choice = executor_choice()
+    except ConfigError as err:
+        rclpy.logging.get_logger(nodes[0][1]).fatal(one_line(err))
+        return EXIT_BAD_INPUT
+    built: list[Node] = []
     with udp_transport():
         rclpy.init(args=args)
-        try:
-            node = create_node(node_class, name)
-        except Exception:
-            if not shutdown.requested:
-                raise
-            node = None  # stopped while starting: its context went away under the set-up
-    if shutdown.requested:  # SIGINT/SIGTERM while starting (before rclpy could act on it)
-        if node is not None:
-            node.destroy_node()
+        for node_class, name in nodes:
+            try:
+                node = create_node(node_class, name)
+            except Exception:
+                if not shutdown.requested:
+                    _destroy(built)
+                    raise
+                node = None  # stopped while starting: its context went away under the set-up
+            if node is None or shutdown.requested:
+                break
+            built.append(node)
+    if shutdown.requested or len(built) < len(nodes):
+        # SIGINT/SIGTERM while starting (before rclpy could act on it), or a refused start.
+        _destroy(built)
         rclpy.try_shutdown()
-        return 0
-    if node is None:
-        rclpy.try_shutdown()
-        return EXIT_BAD_INPUT
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
+        return 0 if shutdown.requested else EXIT_BAD_INPUT
+    context = built[0].context
+    executor = _executor(choice, context)
+    for node in built:
+        executor.add_node(node)
     try:
         # rclpy.spin() waits until rclpy's signal handler wakes it, which was lost in about
         # 1 of 10 SIGINTs here (the node then idled until SIGKILL): waits of at most
         # SPIN_WAKE_S let the flag set by ShutdownRequest end the loop regardless.
-        while node.context.ok() and not shutdown.requested:
+        while context.ok() and not shutdown.requested:
             executor.spin_once(timeout_sec=SPIN_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if not shutdown.requested and node.context.ok():
+        if not shutdown.requested and context.ok():
             raise
     finally:
-        node.destroy_node()
+        executor.shutdown()
+        _destroy(built)
         rclpy.try_shutdown()
-    return int(getattr(node, 'failure_status', 1)) if getattr(node, 'failure', False) else 0
+    failed = [node for node in built if getattr(node, 'failure', False)]
+    return int(getattr(failed[0], 'failure_status', 1)) if failed else 0
+
+
+def _destroy(nodes: list[Node]) -> None:
+    for node in nodes:
+        node.destroy_node()

@@ -148,28 +148,36 @@ def test_a_bad_parameter_at_start_exits_2_with_one_line(ros, node, override, nam
 # ----------------------------------------------------------------------- the pipeline
 
 
-def test_pipeline_moves_the_robot_along_its_line_safely_and_takes_a_new_gamma(ros):
+@pytest.mark.parametrize('layout', ['separate', 'pipeline'])
+def test_pipeline_moves_the_robot_along_its_line_safely_and_takes_a_new_gamma(ros, layout):
     """The pipeline on a slice of walk_around: on rate, along the line, clear; γ set live.
 
     Tracker, predictor, nominal task, filter and simulated robot, fed by the player:
     commands at the filter's rate, the flange travels along the line, every control-point
     sphere stays clear of the recorded obstacle, γ set while running shows in
     /diagnostics while a bad γ is refused with a reason; when the obstacle data stop, the
-    robot is braked to a stop and held.
+    robot is braked to a stop and held; SIGINT ends every process cleanly. Both layouts:
+    every node its own process, and all five in one ``pipeline`` process.
     """
     processes, probe = ros
+
+    def log(node: str) -> str:
+        return processes.log(node if layout == 'separate' else 'pipeline')
+
     commands = probe.record('/joint_command', JointState)
     states = probe.record('/joint_states', JointState)
     mocap = probe.record('/vicon/box/box', TransformStamped, qos_profile_sensor_data)
     barrier = probe.record('/safety_filter/barrier', Float64MultiArray)
     probe.record('/diagnostics', DiagnosticArray)
-    for node in PIPELINE:
+    for node in (PIPELINE if layout == 'separate' else ['pipeline']):
         processes.start(node)
     filter_params = probe.parameters('safety_filter', timeout=30.0)
+    for node in PIPELINE:
+        probe.parameters(node, timeout=30.0)  # every node is up, in either layout
     processes.start('bag_player', f'bag:={ROOT / "bags" / "walk_around"}', 'start_offset:=3.0')
     assert probe.spin_until(lambda: len(mocap) > 0, 30.0), processes.log('bag_player')
     assert probe.spin_until(lambda: any(d['fallback'] == 'optimal' for d in diagnostics_of(
-        probe, 'safety_filter')), 10.0), processes.log('safety_filter')
+        probe, 'safety_filter')), 10.0), log('safety_filter')
     started = time.monotonic()
     probe.spin_for(8.0)
 
@@ -232,6 +240,11 @@ def test_pipeline_moves_the_robot_along_its_line_safely_and_takes_a_new_gamma(ro
     for m in recent:
         assert np.all(np.array(m.velocity) == 0.0)
         assert np.array_equal(m.position, recent[0].position)
+
+    codes = processes.stop_all()  # SIGINT, as ros2 launch sends it
+    assert set(codes.values()) == {0}, {key: processes.log(key)[-2000:] for key in codes}
+    for key in codes:
+        assert 'Traceback' not in processes.log(key), processes.log(key)
 
 
 # ----------------------------------------------------------------------- the robot driver

@@ -55,6 +55,8 @@ SUBSCRIBER_WAIT_S = 3.0
 """Longest wait per required subscriber (``min_subscribers``) before the first message, s."""
 SETTLE_S = 0.5
 """Wait after every played topic has a subscriber, for the match to complete both ways, s."""
+FINISHED_POLL_S = 0.05
+"""How often the executor looks whether playback ended, s."""
 
 PLAYBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                           reliability=ReliabilityPolicy.RELIABLE,
@@ -140,7 +142,10 @@ class BagPlayerNode(CbfNode):
         self.played = 0
         self.failure = ''
         self.failure_status = 1
-        self._finished = self.create_guard_condition(self._on_finished)
+        # The playback thread sets this when it is done; a timer hands the end over to the
+        # executor's thread (rclpy's EventsExecutor takes no guard conditions).
+        self._finished = threading.Event()
+        self.create_timer(FINISHED_POLL_S, self._on_finished)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='bag_player', daemon=True)
         self._thread.start()
@@ -214,10 +219,13 @@ class BagPlayerNode(CbfNode):
                 return  # the node is shutting down: a publish raced with it
             self.failure = one_line(err)
         if (self.failure or not self._stop.is_set()) and self.context.ok():
-            self._finished.trigger()
+            self._finished.set()
 
     def _on_finished(self) -> None:
-        """Run by the executor when playback ended: report and end rclpy.spin in main()."""
+        """Run by the executor: once playback ended, report and end the spin in main()."""
+        if not self._finished.is_set():
+            return
+        self._finished.clear()
         if self.failure_status == EXIT_BAD_INPUT:
             self.get_logger().fatal(f'{self.failure}; nothing played')
         elif self.failure:
