@@ -251,6 +251,7 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
         # SIGINT/SIGTERM while starting (before rclpy could act on it), or a refused start.
         _destroy(built)
         rclpy.try_shutdown()
+        _ignore_stop_signals()
         return 0 if shutdown.requested else EXIT_BAD_INPUT
     context = built[0].context
     executor = _executor(choice, context)
@@ -271,8 +272,22 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
         executor.shutdown()
         _destroy(built)
         rclpy.try_shutdown()
+        _ignore_stop_signals()
     failed = [node for node in built if getattr(node, 'failure', False)]
     return int(getattr(failed[0], 'failure_status', 1)) if failed else 0
+
+
+def _ignore_stop_signals() -> None:
+    """Ignore SIGINT and SIGTERM from here on: the process is ending anyway.
+
+    A terminal's Ctrl-C reaches every process of its group, and ``ros2 launch`` sends its own
+    SIGINT right after: a node gets two. Python puts its default disposition back when the
+    interpreter finalises, so a second signal in those last moments (Pinocchio and rclpy
+    tear down for up to half a second) killed the node with status -2 instead of its own
+    0 (measured: 8 of 10 double SIGINTs 10-500 ms apart). An ignored signal stays ignored.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _destroy(nodes: list[Node]) -> None:
