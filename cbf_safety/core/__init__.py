@@ -29,6 +29,9 @@ _EXPORTS: dict[str, str] = {
     'ArmSafetyFilterConfig': 'arm_safety_filter',
     'ArmCommand': 'arm_safety_filter',
     'ObstacleSet': 'arm_safety_filter',
+    # the arm filter's barriers (the ArmBarrier protocol)
+    'ArmBarrier': 'arm_barriers',
+    'ObstacleBarrier': 'arm_barriers',
     # the QP
     'SafetyFilterQP': 'safety_filter',
     'SafetyFilterSettings': 'safety_filter',
@@ -70,6 +73,7 @@ _EXPORTS: dict[str, str] = {
 #: The public API (the keys of _EXPORTS; a test checks they agree).
 __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_path',
            'ArmSafetyFilter', 'ArmSafetyFilterConfig', 'ArmCommand', 'ObstacleSet',
+           'ArmBarrier', 'ObstacleBarrier',
            'SafetyFilterQP', 'SafetyFilterSettings', 'FilterStatus', 'FilterResult',
            'BarrierRows', 'DoubleIntegratorBarrier', 'SphereBarrier', 'CircleBarrier',
            'DistanceVelocityBarrier', 'EnergyBarrier', 'CycleSupervisor', 'SupervisorConfig',
@@ -96,6 +100,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
+    from cbf_safety.core.arm_barriers import ArmBarrier, ObstacleBarrier
     from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
                                                    ArmSafetyFilterConfig, ObstacleSet)
     from cbf_safety.core.barriers import (BarrierRows, CircleBarrier, DistanceVelocityBarrier,

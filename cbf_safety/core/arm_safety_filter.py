@@ -4,10 +4,13 @@ Every control cycle:
 
     q̈* = argmin ‖W(u_des − J q̈ − J̇q̇)‖² + λ‖q̈ + k_d q̇‖²
          s.t. ḣ_ij ≥ −γ h_ij  for every control point i and obstacle j   (eq. (17) barrier)
+              ḣ_b ≥ −γ h_b    for the rows of every extra barrier b
               |q̇ + q̈ Δt| ≤ q̇_max,  |q̈| ≤ q̈_max                          (joint limits)
 
 with J, J̇q̇ of the task frame (eq. (16)), W weighting position against orientation, and a
-small λ that keeps the Hessian positive definite near singularities. The result is
+small λ that keeps the Hessian positive definite near singularities. The barriers follow the
+:class:`~cbf_safety.core.arm_barriers.ArmBarrier` protocol: the obstacle barrier is always
+there, built from the config; extra ones are given as ``barriers=``. The result is
 integrated into the position command (Section VII-A): q̇ ← q̇ + q̈Δt, q ← q + q̇Δt + ½q̈Δt².
 The command chain (integrator) is the filter's own state; the kinematics and barriers are
 evaluated at the *planning* state, which is the predicted state at the time the command
@@ -19,20 +22,26 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cbf_safety.core.barriers import DistanceVelocityBarrier
+from cbf_safety.core.arm_barriers import ArmBarrier, ObstacleBarrier
+from cbf_safety.core.barriers import BarrierRows
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_nonnegative, fields_positive, shown
-from cbf_safety.core.robot_model import RobotModel
+from cbf_safety.core.robot_model import KinematicsSnapshot, RobotModel
 from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
                                            SafetyFilterSettings)
 
 
 #: The relaxed QP asks a violated pair for d̈ ≥ ESCAPE_FACTOR·a_max (soft: "as hard as possible").
 ESCAPE_FACTOR = 3.0
+
+#: ``ArmCommand.cell_barrier`` of a filter without extra barriers (one shared, read-only).
+NO_CELL_BARRIERS: Mapping[str, np.ndarray] = MappingProxyType({})
 
 
 @dataclass(frozen=True)
@@ -114,6 +123,9 @@ class ArmCommand:
         distance: (k,) surface distance of each control point to its nearest obstacle,
             without the margin, m; +inf without obstacles.
         step_time_s: wall time of the whole step (kinematics, rows, solve, integration), s.
+        cell_barrier: h of every extra barrier (``ArmSafetyFilter(..., barriers=...)``) by
+            its name, in that barrier's row order. Empty without extra barriers; NaN
+            after :meth:`ArmSafetyFilter.brake`.
     """
 
     q: np.ndarray
@@ -123,13 +135,24 @@ class ArmCommand:
     barrier: np.ndarray
     distance: np.ndarray
     step_time_s: float
+    cell_barrier: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
 class ArmSafetyFilter:
-    """Eq. (18) on a :class:`RobotModel` with control points and a task frame."""
+    """Eq. (18) on a :class:`RobotModel` with control points and a task frame.
+
+    Args:
+        robot: the arm, with control points and a task frame.
+        config: the filter's parameters.
+        q0: (n,) start of the command chain, rad.
+        max_obstacles: obstacle points the QP is sized for (more grow it once).
+        barriers: extra barriers of the cell (any
+            :class:`~cbf_safety.core.arm_barriers.ArmBarrier`), each with its own name;
+            their rows are stacked after the obstacle barrier's, which is always there.
+    """
 
     def __init__(self, robot: RobotModel, config: ArmSafetyFilterConfig, q0: ArrayLike,
-                 max_obstacles: int = 1) -> None:
+                 max_obstacles: int = 1, barriers: Sequence[ArmBarrier] = ()) -> None:
         if robot.task_frame is None or not robot.control_points:
             raise ConfigError('the arm filter needs a robot model with control points and a '
                               'task frame')
@@ -137,9 +160,11 @@ class ArmSafetyFilter:
         n = robot.n
         self.n = n
         self._radii = np.array([p.radius for p in robot.control_points])
+        self._cell_given = _checked_barriers(barriers)
         self.configure(config)
-        self.qp = SafetyFilterQP(n, len(robot.control_points) * max(max_obstacles, 1),
-                                 config.settings)
+        rows = len(robot.control_points) * max(max_obstacles, 1) + sum(
+            int(barrier.max_rows(max_obstacles)) for barrier in self._cell)
+        self.qp = SafetyFilterQP(n, rows, config.settings)
         self.q = np.array(q0, dtype=float).reshape(n)
         self.v = np.zeros(n)
         self._eye = np.eye(n)
@@ -154,11 +179,14 @@ class ArmSafetyFilter:
         """Apply new parameters (e.g. γ changed at run time); the state is kept."""
         # Validate everything before changing anything: a refused config leaves the old one.
         max_velocity, max_acceleration = self.check(config)
+        obstacle_barrier = ObstacleBarrier.from_config(self.robot, config)
+        cell = tuple(barrier.bind(self.robot, config) for barrier in self._cell_given)
         n = self.n
         self.config = config
         self.max_velocity, self.max_acceleration = max_velocity, max_acceleration
         self._weights = np.array([1.0, 1.0, 1.0] + [config.rotation_weight] * 3)
-        self._barriers: dict[int, DistanceVelocityBarrier] = {}
+        self._obstacle_barrier = obstacle_barrier
+        self._cell = cell
         # Constants of the hot path (step), derived once per configuration.
         self._dt = config.period_s
         self._inv_dt = 1.0 / config.period_s
@@ -166,15 +194,13 @@ class ArmSafetyFilter:
         self._neg_max_velocity = -self.max_velocity
         self._diagonal = np.arange(n) * (n + 1)
 
-    def _barrier(self, obstacle_count: int) -> DistanceVelocityBarrier:
-        """Return the eq. (17) barrier of all pairs for that many obstacles (cached)."""
-        barrier = self._barriers.get(obstacle_count)
-        if barrier is None:
-            cfg = self.config
-            radii = np.tile(self._radii + cfg.obstacle_radius + cfg.safety_margin,
-                            obstacle_count)
-            barrier = self._barriers[obstacle_count] = DistanceVelocityBarrier(cfg.a_max, radii)
-        return barrier
+    @property
+    def barriers(self) -> tuple[ArmBarrier, ...]:
+        """The barriers the filter constrains, bound to its robot and config.
+
+        The obstacle barrier first, then the extra ones in the order given.
+        """
+        return (self._obstacle_barrier,) + self._cell
 
     def reset(self, q: ArrayLike, v: ArrayLike | None = None) -> None:
         """Restart the command chain at (q, v) and drop the QP's warm start."""
@@ -216,7 +242,10 @@ class ArmSafetyFilter:
 
     def step(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
              u_des: ArrayLike, dt_s: float | None = None) -> ArmCommand:
-        """Filter one cycle and advance the command chain.
+        """Filter one cycle of a task-space nominal and advance the command chain.
+
+        The cost of eq. (18), ‖W(u_des − J q̈ − J̇q̇)‖² + λ‖q̈ + k_d q̇‖², with J, J̇q̇ of the
+        task frame.
 
         Args:
             plan_q: (n,) joint positions at which the command will take effect, rad.
@@ -237,16 +266,30 @@ class ArmSafetyFilter:
         hessian.flat[self._diagonal] += reg
         residual = np.asarray(u_des, dtype=float) - snap.task_jdot_qdot
         gradient = (reg * cfg.joint_damping) * snap.v - weighted_t @ residual
+        return self._filter(start, snap, obstacles, hessian, gradient)
 
+    def _filter(self, start: float, snap: KinematicsSnapshot, obstacles: ObstacleSet,
+                hessian: np.ndarray, gradient: np.ndarray) -> ArmCommand:
+        """Stack the barrier rows, solve the QP with the cost (H, g), integrate the chain."""
+        cfg = self.config
         k, m = len(self._radii), obstacles.count
         lower, upper = self.acceleration_box()
+        rows = None
         if m:
             # Eq. (17) for all k·m point/obstacle pairs at once, row r = j·k + i.
-            rows = self._barrier(m).pair_rows(
-                snap.positions, snap.jacobians @ snap.v, snap.jacobians, snap.jdot_qdot,
-                np.asarray(obstacles.positions, dtype=float),
-                np.asarray(obstacles.velocities, dtype=float),
-                np.asarray(obstacles.accelerations, dtype=float))
+            rows = self._obstacle_barrier.rows(snap, obstacles)
+            if m == 1:
+                barrier, distance = rows.h, rows.distance + cfg.safety_margin
+            else:
+                barrier = rows.h.reshape(m, k).min(axis=0)
+                distance = rows.distance.reshape(m, k).min(axis=0) + cfg.safety_margin
+        else:
+            barrier = np.full(k, np.inf)
+            distance = np.full(k, np.inf)
+        cell = NO_CELL_BARRIERS
+        if self._cell:
+            a_all, b_all, relaxed, cell = self._stacked_rows(snap, obstacles, rows)
+        elif rows is not None:
             a_all = rows.lg
             b_all = -cfg.gamma * rows.h - rows.lf
             # Relaxed-QP rows: a pair already inside the margin (h < 0) asks for d̈ ≥ 3 a_max,
@@ -257,16 +300,9 @@ class ArmSafetyFilter:
             if violated.any():
                 relaxed = (np.where(violated[:, None], rows.escape_lg, a_all),
                            np.where(violated, ESCAPE_FACTOR * cfg.a_max - rows.escape_lf, b_all))
-            if m == 1:
-                barrier, distance = rows.h, rows.distance + cfg.safety_margin
-            else:
-                barrier = rows.h.reshape(m, k).min(axis=0)
-                distance = rows.distance.reshape(m, k).min(axis=0) + cfg.safety_margin
         else:
             a_all, b_all = np.zeros((0, self.n)), np.zeros(0)
             relaxed = None
-            barrier = np.full(k, np.inf)
-            distance = np.full(k, np.inf)
         result = self.qp.solve(hessian, gradient, a_all, b_all, lower, upper,
                                stop=self.brake_acceleration, relaxed_rows=relaxed)
         qdd = result.u
@@ -274,7 +310,44 @@ class ArmSafetyFilter:
         self.q = self.q + self.v * dt + (0.5 * dt * dt) * qdd
         self.v = self.v + qdd * dt
         return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result, barrier, distance,
-                          time.perf_counter() - start)
+                          time.perf_counter() - start, cell)
+
+    def _stacked_rows(self, snap: KinematicsSnapshot, obstacles: ObstacleSet,
+                      obstacle_rows: BarrierRows | None
+                      ) -> tuple[np.ndarray, np.ndarray,
+                                 tuple[np.ndarray, np.ndarray] | None, dict[str, np.ndarray]]:
+        """Return (A, b), the relaxed rows and the extra barriers' h, obstacle rows first.
+
+        A violated row (h < 0) of a barrier with escape rows becomes d̈ ≥ ESCAPE_FACTOR·a_max
+        in the relaxed QP, as for the obstacle pairs; a barrier without them keeps its row.
+        """
+        cfg = self.config
+        blocks = [] if obstacle_rows is None else [obstacle_rows]
+        cell: dict[str, np.ndarray] = {}
+        for extra in self._cell:
+            block = extra.rows(snap, obstacles)
+            blocks.append(block)
+            cell[extra.name] = block.h
+        h = np.concatenate([block.h for block in blocks])
+        a_all = np.concatenate([block.lg for block in blocks])
+        b_all = -cfg.gamma * h - np.concatenate([block.lf for block in blocks])
+        violated = h < 0.0
+        relaxed = None
+        if violated.any():
+            escape_a, escape_b, row = [], [], 0
+            target = ESCAPE_FACTOR * cfg.a_max
+            for block in blocks:
+                end = row + block.count
+                if block.escape_lg is None or block.escape_lf is None:
+                    escape_a.append(a_all[row:end])
+                    escape_b.append(b_all[row:end])
+                else:
+                    escape_a.append(block.escape_lg)
+                    escape_b.append(target - block.escape_lf)
+                row = end
+            relaxed = (np.where(violated[:, None], np.concatenate(escape_a), a_all),
+                       np.where(violated, np.concatenate(escape_b), b_all))
+        return a_all, b_all, relaxed, cell
 
     def brake(self, dt_s: float | None = None, reason: str = 'stale data') -> ArmCommand:
         """Advance the chain with the strongest stop (no QP is trusted), Δt = ``dt_s``."""
@@ -288,5 +361,32 @@ class ArmSafetyFilter:
         result = FilterResult(u=qdd, status=FilterStatus.STOP, solve_time_s=0.0,
                               active_rows=np.zeros(0, dtype=int), slack=np.zeros(0),
                               max_violation=0.0, iterations=0, reason=reason)
+        cell = NO_CELL_BARRIERS
+        if self._cell:
+            cell = {extra.name: np.full(extra.max_rows(0), np.nan) for extra in self._cell}
         return ArmCommand(self.q.copy(), self.v.copy(), qdd.copy(), result,
-                          np.full(k, np.nan), np.full(k, np.nan), time.perf_counter() - start)
+                          np.full(k, np.nan), np.full(k, np.nan), time.perf_counter() - start,
+                          cell)
+
+
+def _checked_barriers(barriers: Sequence[ArmBarrier]) -> tuple[ArmBarrier, ...]:
+    """Return the extra barriers as a tuple, each an ArmBarrier with its own name.
+
+    Raises:
+        ConfigError: a barrier does not follow the protocol, or its name is empty or taken
+            (by another barrier or the obstacle barrier).
+    """
+    if isinstance(barriers, ArmBarrier):  # one barrier given for a sequence of them
+        barriers = (barriers,)
+    given = tuple(barriers)
+    names = {ObstacleBarrier.name}
+    for barrier in given:
+        if not isinstance(barrier, ArmBarrier):
+            raise ConfigError(f'barriers must follow the ArmBarrier protocol (name, bind, '
+                              f'max_rows, rows), got {barrier!r}')
+        name = barrier.name
+        if not isinstance(name, str) or not name or name in names:
+            raise ConfigError(f'every barrier needs its own name (not {", ".join(sorted(names))}'
+                              f'), got {name!r}')
+        names.add(name)
+    return given
