@@ -32,6 +32,9 @@ _EXPORTS: dict[str, str] = {
     # the arm filter's barriers (the ArmBarrier protocol)
     'ArmBarrier': 'arm_barriers',
     'ObstacleBarrier': 'arm_barriers',
+    'PlaneBarrier': 'arm_barriers',
+    'BoxBarrier': 'arm_barriers',
+    'distance_velocity_rows': 'arm_barriers',
     # the QP
     'SafetyFilterQP': 'safety_filter',
     'SafetyFilterSettings': 'safety_filter',
@@ -73,7 +76,8 @@ _EXPORTS: dict[str, str] = {
 #: The public API (the keys of _EXPORTS; a test checks they agree).
 __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_path',
            'ArmSafetyFilter', 'ArmSafetyFilterConfig', 'ArmCommand', 'ObstacleSet',
-           'ArmBarrier', 'ObstacleBarrier',
+           'ArmBarrier', 'ObstacleBarrier', 'PlaneBarrier', 'BoxBarrier',
+           'distance_velocity_rows',
            'SafetyFilterQP', 'SafetyFilterSettings', 'FilterStatus', 'FilterResult',
            'BarrierRows', 'DoubleIntegratorBarrier', 'SphereBarrier', 'CircleBarrier',
            'DistanceVelocityBarrier', 'EnergyBarrier', 'CycleSupervisor', 'SupervisorConfig',
@@ -100,7 +104,8 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazily
-    from cbf_safety.core.arm_barriers import ArmBarrier, ObstacleBarrier
+    from cbf_safety.core.arm_barriers import (ArmBarrier, BoxBarrier, ObstacleBarrier,
+                                              PlaneBarrier, distance_velocity_rows)
     from cbf_safety.core.arm_safety_filter import (ArmCommand, ArmSafetyFilter,
                                                    ArmSafetyFilterConfig, ObstacleSet)
     from cbf_safety.core.barriers import (BarrierRows, CircleBarrier, DistanceVelocityBarrier,

@@ -4,14 +4,15 @@ Every control cycle:
 
     q̈* = argmin ‖W(u_des − J q̈ − J̇q̇)‖² + λ‖q̈ + k_d q̇‖²
          s.t. ḣ_ij ≥ −γ h_ij  for every control point i and obstacle j   (eq. (17) barrier)
-              ḣ_b ≥ −γ h_b    for the rows of every extra barrier b
+              ḣ_b ≥ −γ h_b    for the rows of every extra barrier b (a table, a wall, a box)
               |q̇ + q̈ Δt| ≤ q̇_max,  |q̈| ≤ q̈_max                          (joint limits)
 
 with J, J̇q̇ of the task frame (eq. (16)), W weighting position against orientation, and a
 small λ that keeps the Hessian positive definite near singularities. The barriers follow the
 :class:`~cbf_safety.core.arm_barriers.ArmBarrier` protocol: the obstacle barrier is always
-there, built from the config; extra ones are given as ``barriers=``. The result is
-integrated into the position command (Section VII-A): q̇ ← q̇ + q̈Δt, q ← q + q̇Δt + ½q̈Δt².
+there, built from the config; extra ones (a table, a wall, a keep-out box) are given as
+``barriers=``. The result is integrated into the position command (Section VII-A):
+q̇ ← q̇ + q̈Δt, q ← q + q̇Δt + ½q̈Δt².
 The command chain (integrator) is the filter's own state; the kinematics and barriers are
 evaluated at the *planning* state, which is the predicted state at the time the command
 takes effect (Section VII-B) or, without the predictor, the measured one.
@@ -124,8 +125,9 @@ class ArmCommand:
             without the margin, m; +inf without obstacles.
         step_time_s: wall time of the whole step (kinematics, rows, solve, integration), s.
         cell_barrier: h of every extra barrier (``ArmSafetyFilter(..., barriers=...)``) by
-            its name, in that barrier's row order. Empty without extra barriers; NaN
-            after :meth:`ArmSafetyFilter.brake`.
+            its name, in that barrier's row order: for a PlaneBarrier or BoxBarrier one
+            value per control point, with the margin (as the filter constrains it; m).
+            Empty without extra barriers; NaN after :meth:`ArmSafetyFilter.brake`.
     """
 
     q: np.ndarray
@@ -146,7 +148,8 @@ class ArmSafetyFilter:
         config: the filter's parameters.
         q0: (n,) start of the command chain, rad.
         max_obstacles: obstacle points the QP is sized for (more grow it once).
-        barriers: extra barriers of the cell (any
+        barriers: extra barriers of the cell (e.g. :class:`~cbf_safety.core.arm_barriers.
+            PlaneBarrier`, :class:`~cbf_safety.core.arm_barriers.BoxBarrier`, or any
             :class:`~cbf_safety.core.arm_barriers.ArmBarrier`), each with its own name;
             their rows are stacked after the obstacle barrier's, which is always there.
     """
