@@ -29,12 +29,14 @@ _EXPORTS: dict[str, str] = {
     'ArmSafetyFilterConfig': 'arm_safety_filter',
     'ArmCommand': 'arm_safety_filter',
     'ObstacleSet': 'arm_safety_filter',
-    # the arm filter's barriers (the ArmBarrier protocol)
+    # the arm filter's barriers (the ArmBarrier protocol) and its joint-space nominal
     'ArmBarrier': 'arm_barriers',
     'ObstacleBarrier': 'arm_barriers',
     'PlaneBarrier': 'arm_barriers',
     'BoxBarrier': 'arm_barriers',
     'distance_velocity_rows': 'arm_barriers',
+    'JointTargetTracker': 'joint_nominal',
+    'JointTargetTrackerConfig': 'joint_nominal',
     # the QP
     'SafetyFilterQP': 'safety_filter',
     'SafetyFilterSettings': 'safety_filter',
@@ -77,7 +79,7 @@ _EXPORTS: dict[str, str] = {
 __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_path',
            'ArmSafetyFilter', 'ArmSafetyFilterConfig', 'ArmCommand', 'ObstacleSet',
            'ArmBarrier', 'ObstacleBarrier', 'PlaneBarrier', 'BoxBarrier',
-           'distance_velocity_rows',
+           'distance_velocity_rows', 'JointTargetTracker', 'JointTargetTrackerConfig',
            'SafetyFilterQP', 'SafetyFilterSettings', 'FilterStatus', 'FilterResult',
            'BarrierRows', 'DoubleIntegratorBarrier', 'SphereBarrier', 'CircleBarrier',
            'DistanceVelocityBarrier', 'EnergyBarrier', 'CycleSupervisor', 'SupervisorConfig',
@@ -115,6 +117,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from cbf_safety.core.errors import (BadInputError, CbfSafetyError, ConfigError,
                                         ModelLoadError)
     from cbf_safety.core.inverse_kinematics import solve_pose
+    from cbf_safety.core.joint_nominal import JointTargetTracker, JointTargetTrackerConfig
     from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
     from cbf_safety.core.obstacle_states import ObstacleStates
     from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig

@@ -8,7 +8,9 @@ Every control cycle:
               |q̇ + q̈ Δt| ≤ q̇_max,  |q̈| ≤ q̈_max                          (joint limits)
 
 with J, J̇q̇ of the task frame (eq. (16)), W weighting position against orientation, and a
-small λ that keeps the Hessian positive definite near singularities. The barriers follow the
+small λ that keeps the Hessian positive definite near singularities
+(:meth:`ArmSafetyFilter.step`); or, for a joint-space nominal q̈_des, the cost ‖q̈ − q̈_des‖²,
+eq. (18) with J = I (:meth:`ArmSafetyFilter.step_joint`). The barriers follow the
 :class:`~cbf_safety.core.arm_barriers.ArmBarrier` protocol: the obstacle barrier is always
 there, built from the config; extra ones (a table, a wall, a keep-out box) are given as
 ``barriers=``. The result is integrated into the position command (Section VII-A):
@@ -170,7 +172,8 @@ class ArmSafetyFilter:
         self.qp = SafetyFilterQP(n, rows, config.settings)
         self.q = np.array(q0, dtype=float).reshape(n)
         self.v = np.zeros(n)
-        self._eye = np.eye(n)
+        self._eye = np.eye(n)  # the Hessian of step_joint (read-only)
+        self._eye.setflags(write=False)
 
     def check(self, config: ArmSafetyFilterConfig) -> tuple[np.ndarray, np.ndarray]:
         """Return the per-joint (q̇_max, q̈_max) of ``config``; raise ConfigError if unusable."""
@@ -248,7 +251,7 @@ class ArmSafetyFilter:
         """Filter one cycle of a task-space nominal and advance the command chain.
 
         The cost of eq. (18), ‖W(u_des − J q̈ − J̇q̇)‖² + λ‖q̈ + k_d q̇‖², with J, J̇q̇ of the
-        task frame.
+        task frame; see :meth:`step_joint` for a joint-space nominal.
 
         Args:
             plan_q: (n,) joint positions at which the command will take effect, rad.
@@ -270,6 +273,29 @@ class ArmSafetyFilter:
         residual = np.asarray(u_des, dtype=float) - snap.task_jdot_qdot
         gradient = (reg * cfg.joint_damping) * snap.v - weighted_t @ residual
         return self._filter(start, snap, obstacles, hessian, gradient)
+
+    def step_joint(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
+                   qdd_des: ArrayLike, dt_s: float | None = None) -> ArmCommand:
+        """Filter one cycle of a joint-space nominal and advance the command chain.
+
+        The cost is ‖q̈ − q̈_des‖²: eq. (18) with J = I (and W = I, λ = 0), so the answer is
+        q̈_des itself wherever no barrier or limit binds; the constraints are those of
+        :meth:`step`. For a streamed joint target (MoveIt Servo, a trajectory controller),
+        :class:`~cbf_safety.core.joint_nominal.JointTargetTracker` gives q̈_des.
+
+        Args:
+            plan_q: (n,) joint positions at which the command will take effect, rad.
+            plan_v: (n,) joint velocities there, rad/s.
+            obstacles: obstacle points, predicted to the same time.
+            qdd_des: (n,) desired joint acceleration, rad/s².
+            dt_s: integration step Δt, s (None: the nominal period; see :meth:`set_step`).
+        """
+        start = time.perf_counter()
+        self.set_step(dt_s)
+        snap = self.robot.snapshot_reused(plan_q, plan_v)
+        # ½q̈ᵀq̈ − q̈_desᵀq̈: the cost halved, its constant dropped.
+        gradient = -np.asarray(qdd_des, dtype=float).reshape(self.n)
+        return self._filter(start, snap, obstacles, self._eye, gradient)
 
     def _filter(self, start: float, snap: KinematicsSnapshot, obstacles: ObstacleSet,
                 hessian: np.ndarray, gradient: np.ndarray) -> ArmCommand:
