@@ -373,38 +373,37 @@ class BoxBarrier(_CellBarrier):
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the box's d, ḋ, ∂d̈/∂q̈ and d̈ at q̈ = 0 per point (class docstring)."""
         clearance = self._bound()
-        rotation = self.rotation
+        rotation, half = self.rotation, self.half_sizes
         jacobians = snapshot.jacobians
-        velocity = jacobians @ snapshot.v                               # ṗ, (k, 3)
         x = snapshot.positions - self.center
-        x_dot = velocity
+        x_dot = jacobians @ snapshot.v                                  # ṗ, (k, 3)
         if rotation is not None:  # into the box frame: row vectors times R = (Rᵀ·)ᵀ
-            x, x_dot = x @ rotation, velocity @ rotation
-        excess = np.abs(x) - self.half_sizes                            # > 0: beyond a face
-        beyond = excess > 0.0
-        sign = np.where(x < 0.0, -1.0, 1.0)
-        delta = np.where(beyond, sign * excess, 0.0)
-        rho = np.sqrt(np.einsum('ki,ki->k', delta, delta))
+            x, x_dot = x @ rotation, x_dot @ rotation
+        # δ = x − clip(x, −e, e): nonzero on the axes beyond a face.
+        delta = x - np.minimum(np.maximum(x, -half), half)
+        beyond = delta != 0.0
+        rho = np.sqrt((delta * delta).sum(axis=1))
         outside = rho > _ON_SURFACE_M
-        if outside.all():
+        everywhere = bool(outside.all())
+        if everywhere:
             normal = delta / rho[:, None]
             signed = rho
         else:  # inside or on the surface: the nearest face (largest excess) and its depth
+            excess = np.abs(x) - half
             nearest = np.argmax(excess, axis=1)
             rows = np.arange(x.shape[0])
             face = np.zeros_like(x)
-            face[rows, nearest] = sign[rows, nearest]
-            safe_rho = np.where(outside, rho, 1.0)
-            normal = np.where(outside[:, None], delta / safe_rho[:, None], face)
+            face[rows, nearest] = np.where(x[rows, nearest] < 0.0, -1.0, 1.0)
+            rho = np.where(outside, rho, 1.0)
+            normal = np.where(outside[:, None], delta / rho[:, None], face)
             signed = np.where(outside, rho, excess[rows, nearest])
-            rho = safe_rho
-        d_dot = np.einsum('ki,ki->k', normal, x_dot)
-        across = np.where(beyond, x_dot, 0.0)                           # P ẋ
-        curvature = (np.einsum('ki,ki->k', across, across) - d_dot * d_dot) / rho
-        if not outside.all():
+        d_dot = (normal * x_dot).sum(axis=1)
+        across = x_dot * beyond                                         # P ẋ
+        curvature = ((across * across).sum(axis=1) - d_dot * d_dot) / rho
+        if not everywhere:
             curvature = np.where(outside, curvature, 0.0)
         if rotation is not None:
             normal = normal @ rotation.T                                # back to the world
-        gain = np.einsum('ki,kin->kn', normal, jacobians)
-        drift = np.einsum('ki,ki->k', normal, snapshot.jdot_qdot) + np.maximum(curvature, 0.0)
+        gain = np.matmul(normal[:, None, :], jacobians)[:, 0]           # nᵀJ, (k, n)
+        drift = (normal * snapshot.jdot_qdot).sum(axis=1) + np.maximum(curvature, 0.0)
         return signed - clearance, d_dot, gain, drift
