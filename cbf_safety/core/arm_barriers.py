@@ -58,12 +58,16 @@ class ArmBarrier(Protocol):
     def bind(self, robot: RobotModel, config: ArmSafetyFilterConfig) -> ArmBarrier:
         """Return the barrier ready for :meth:`rows` on this robot with this filter config.
 
-        E.g. with the control points' radii and the filter's a_max filled in. Must not
-        modify ``self``; raise :class:`~cbf_safety.core.errors.ConfigError` if unusable.
+        E.g. with the control points' radii and the filter's a_max filled in; a barrier
+        that needs neither returns ``self``. Must not modify ``self``; raise
+        :class:`~cbf_safety.core.errors.ConfigError` if unusable.
         """
 
     def max_rows(self, obstacle_count: int) -> int:
-        """Return the most rows :meth:`rows` gives with that many obstacle points."""
+        """Return the most rows :meth:`rows` gives with that many obstacle points.
+
+        The filter allocates its QP for that many rows once; more rows grow it (once).
+        """
 
     def rows(self, snapshot: KinematicsSnapshot, obstacles: ObstacleSet) -> BarrierRows:
         """Return the rows at this cycle's kinematics, in the input q̈ (n columns).
@@ -77,7 +81,8 @@ class ArmBarrier(Protocol):
         Returns:
             h, lg, lf (ḣ = lf + lg·q̈); ``distance`` for reporting or None; and the escape
             rows (d̈ = escape_lf + escape_lg·q̈) where the barrier has a separating
-            acceleration, else None (the relaxed QP then softens the row itself).
+            acceleration d̈ (m/s²), else None. For a row with h < 0 the relaxed QP softens
+            d̈ ≥ ESCAPE_FACTOR·a_max, or, without escape rows, the row itself.
         """
 
 
