@@ -2,7 +2,8 @@
 
 core (math, no ROS) < experiment (the Section VII rig, offline) < ros (the nodes) < bench <
 cli; paper (the paper's examples) and plotting (the figures' style) stand beside them. Every
-``import`` counts, also those inside functions (a lazy import is still a dependency).
+``import`` counts for the layers, also those inside functions (a lazy import is still a
+dependency); for circles, those that run (not ``if TYPE_CHECKING:`` ones).
 """
 
 from __future__ import annotations
@@ -42,11 +43,29 @@ def _target(name: str) -> str:
     return name
 
 
-def imports_of(module: str) -> set[str]:
-    """Return the cbf_safety modules that ``module`` imports anywhere in its source."""
+def _type_only(tree: ast.AST) -> set[int]:
+    """Return the ids of import nodes inside ``if TYPE_CHECKING:`` (never run)."""
+    ids = set()
+    for node in ast.walk(tree):
+        checking = isinstance(node, ast.If) and ast.unparse(node.test) in (
+            'TYPE_CHECKING', 'typing.TYPE_CHECKING')
+        if checking:
+            ids |= {id(n) for child in node.body for n in ast.walk(child)}
+    return ids
+
+
+def imports_of(module: str, run_time_only: bool = False) -> set[str]:
+    """Return the cbf_safety modules that ``module`` imports anywhere in its source.
+
+    With ``run_time_only``, imports for type checkers only (``if TYPE_CHECKING:``) are left
+    out: they never run, so they cannot close a circle.
+    """
     tree = ast.parse(MODULES[module].read_text())
+    skip = _type_only(tree) if run_time_only else set()
     found = set()
     for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             found.update(_target(a.name) for a in node.names if a.name.startswith('cbf_safety'))
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and (
@@ -78,7 +97,7 @@ def test_nothing_imports_the_cli() -> None:
 
 
 def test_no_import_circle() -> None:
-    graph = {m: imports_of(m) for m in MODULES}
+    graph = {m: imports_of(m, run_time_only=True) for m in MODULES}
     # A package's __init__ runs first on any import below it; none of ours imports a
     # submodule at run time (cbf_safety.core's names load lazily), so edges into packages
     # cannot close a circle and are left out.

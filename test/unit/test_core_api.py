@@ -3,6 +3,7 @@
 import importlib
 import subprocess
 import sys
+import re
 from pathlib import Path
 
 import numpy as np
@@ -14,24 +15,18 @@ from cbf_safety.core import ControlPoint, ModelLoadError, RobotModel, bundled_ur
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# The README's "Use the core in your own code" example, verbatim (a test checks it is there).
-EXAMPLE = '''\
-import numpy as np
-from cbf_safety.core import (ArmSafetyFilter, ArmSafetyFilterConfig, ControlPoint,
-                             ObstacleSet, RobotModel, bundled_urdf_path)
+SECTION = '### Use the filter from Python'
 
-urdf_xml = bundled_urdf_path('fanuc_cr15ia_like').read_text()  # or your /robot_description
-points = [ControlPoint(name, name, radius=0.1) for name in ('elbow', 'wrist', 'flange')]
-robot = RobotModel.from_urdf_string(urdf_xml, points, task_frame='tool0')
-q, v = np.array([-0.46, 0.3, -0.3, 0.0, -1.3, 0.0]), np.zeros(6)  # joint state, rad, rad/s
-safety = ArmSafetyFilter(robot, ArmSafetyFilterConfig(), q)
 
-obstacle = ObstacleSet(np.array([[0.83, -0.06, 0.76]]), np.zeros((1, 3)), np.zeros((1, 3)))
-u_des = np.array([0.0, 2.0, 0.0, 0.0, 0.0, 0.0])  # your task: flange acceleration, m/s^2
-for _ in range(50):  # every 8 ms control cycle, with the robot's state and the obstacle's
-    command = safety.step(q, v, obstacle, u_des)
-    q, v = command.q, command.v  # send these to the robot (here it follows exactly)
-'''
+def readme_examples() -> list[str]:
+    """The Python blocks of the README's "Use the filter from Python" section, in order."""
+    text = (ROOT / 'README.md').read_text()
+    section = text[text.index(SECTION):]
+    section = section[:section.index('\n## ')]
+    return re.findall(r'```python\n(.*?)```', section, re.S)
+
+
+EXAMPLE, CELL_EXAMPLE = readme_examples()
 OBSTACLE = '[[0.83, -0.06, 0.76]]'
 FAR_OBSTACLE = '[[0.83, 5.0, 0.76]]'
 
@@ -59,9 +54,26 @@ def test_the_readme_example_slows_the_arm_before_an_obstacle_in_its_way() -> Non
     assert np.all(near['command'].distance > 0.05)  # every control point stays clear
 
 
-def test_the_example_is_the_one_in_the_readme() -> None:
-    assert OBSTACLE in EXAMPLE
-    assert EXAMPLE in (ROOT / 'README.md').read_text(), 'README example out of date'
+def test_the_readme_cell_example_keeps_the_arm_off_the_obstacle_table_and_fixture() -> None:
+    """Joint 1 swings the arm past the obstacle, clear of it; the fixture stops it."""
+    run = _run_example(EXAMPLE + CELL_EXAMPLE)
+    command = run['command']
+    assert command.result.status.name == 'OPTIMAL'
+    assert 0.0 < run['closest'] < 0.1  # passed close to the obstacle, never into it
+    assert set(command.cell_barrier) == {'table', 'fixture'}
+    assert np.all(command.cell_barrier['table'] > 0.1)
+    assert -2.5e-3 < command.cell_barrier['fixture'].min() < 0.01  # held at its boundary
+    target = np.array([-0.46 + 0.8, 0.3, -0.3, 0.0, -1.3, 0.0])
+    assert np.abs(run['q'] - target)[1:3].min() > 0.03  # joints 2 and 3 bent away
+    free = _run_example(EXAMPLE + CELL_EXAMPLE.replace('barriers=[table, fixture]',
+                                                       'barriers=[table]'))
+    np.testing.assert_allclose(free['q'], target, atol=0.01)  # without it: at the target
+    assert 0.0 < free['closest'] < 0.1
+
+
+def test_the_readme_section_has_both_examples_and_names_its_test() -> None:
+    assert OBSTACLE in EXAMPLE and 'step_joint' in CELL_EXAMPLE
+    assert 'test/unit/test_core_api.py' in (ROOT / 'README.md').read_text()
 
 
 def _fanuc_points() -> list[ControlPoint]:
