@@ -244,9 +244,10 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
                     _destroy(built)
                     raise
                 node = None  # stopped while starting: its context went away under the set-up
+            if node is not None:
+                built.append(node)  # destroyed in any case (a recorder closes its bag)
             if node is None or shutdown.requested:
                 break
-            built.append(node)
     if shutdown.requested or len(built) < len(nodes):
         # SIGINT/SIGTERM while starting (before rclpy could act on it), or a refused start.
         _destroy(built)
