@@ -12,7 +12,8 @@ Section VII-B), in this order:
 1. **No robot state yet**: no command (``waiting``). The command chain (the integrator of
    eq. (18)'s accelerations) starts at the first predicted joint state.
 2. **Age of the inputs**, judged from their stamps against t + τ: a predicted joint state, a
-   nominal acceleration or an obstacle prediction older than ``obstacle_timeout_s`` (or
+   nominal (acceleration or joint target) or an obstacle prediction older than
+   ``obstacle_timeout_s`` (or
    none yet, or no obstacle tracked) means no QP is trusted: brake (``stale``). A stamp in
    the future (beyond ``max_future_s``) is not fresh data either.
 3. **Another publisher on the command topic** (the node counts them; offline there is
@@ -47,7 +48,9 @@ Section VII-B), in this order:
    restarting it at a prediction would step the velocity. So no command ever lies farther
    from the last measured position than the velocity limit allows over one period plus
    the delay (plus the measurement's age).
-6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`) on the obstacles at
+6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`, or
+   :meth:`ArmSafetyFilter.step_joint` when the nominal is a streamed joint target, see
+   :meth:`CycleSupervisor.on_joint_target`) on the obstacles at
    t + τ: a fresh prediction (at most ``carry_limit_s`` old) carried with its velocity and
    acceleration; an older one (the mocap stream paused) held where it was, at rest, and
    moved on at its last velocity: both kept clear of, not extrapolated along a guessed path.
@@ -72,6 +75,7 @@ from numpy.typing import ArrayLike
 
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter, ObstacleSet
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
+from cbf_safety.core.joint_nominal import JointTargetTracker, JointTargetTrackerConfig
 from cbf_safety.core.obstacle_states import CONFLICT, UNCONFIRMED, ObstacleStates
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
@@ -168,19 +172,27 @@ class CycleSupervisor:
     """The per-cycle decision of the module docstring around one :class:`ArmSafetyFilter`."""
 
     def __init__(self, safety: ArmSafetyFilter, config: SupervisorConfig,
-                 journal: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 journal: Callable[[dict[str, Any]], None] | None = None,
+                 joint_target: JointTargetTrackerConfig | None = None) -> None:
         """Supervise ``safety``; ``journal`` (if given) receives every input and cycle call.
 
         The journal's records (plain floats and lists, JSON-ready) fed back through
         :func:`replay_journal` into a fresh supervisor reproduce its decisions exactly.
+        ``joint_target`` holds the gains of the PD law for joint targets
+        (:meth:`on_joint_target`; default :class:`JointTargetTrackerConfig`'s).
         """
         self.journal = journal
+        self.joint_target_config = joint_target
         self.filter = safety
         self.config = config
         self.plan: _Joint | None = None
         self.measured: _Joint | None = None
         self.obstacles: ObstacleStates | None = None
         self.nominal: tuple[float, np.ndarray] | None = None
+        # A joint-space nominal (on_joint_target): the PD law to the newest target, used
+        # while the newest nominal input is a joint target.
+        self.joint_target: JointTargetTracker | None = None
+        self._joint_nominal = False
         self.command_publishers = 1
         self.started = False
         self.last_stamp = -math.inf
@@ -240,6 +252,35 @@ class CycleSupervisor:
         if self.journal is not None:
             self.journal({'kind': 'nominal', 'stamp': float(stamp_s), 'u': _floats(u_des)})
         self.nominal = (float(stamp_s), np.array(u_des, dtype=float))
+        self._joint_nominal = False
+
+    def on_joint_target(self, stamp_s: float, positions: ArrayLike,
+                        velocities: ArrayLike | None = None) -> None:
+        """Take a streamed joint target (MoveIt Servo, a trajectory controller) as the nominal.
+
+        From now on the cycle filters q̈_des = K_p (q_t − q) + K_d (q̇_t − q̇) of
+        :class:`~cbf_safety.core.joint_nominal.JointTargetTracker` at the planning state with
+        :meth:`ArmSafetyFilter.step_joint` (eq. (18) with J = I), until a task-space nominal
+        (:meth:`on_nominal`) comes again. Its age counts as the nominal's.
+
+        Args:
+            stamp_s: the time the target refers to, s.
+            positions: (n,) target joint positions, rad (URDF order).
+            velocities: (n,) target joint velocities, rad/s; None: zero.
+
+        Raises:
+            BadInputError: a value of the wrong size or not finite; nothing is changed.
+        """
+        if self.joint_target is None:
+            self.joint_target = JointTargetTracker.for_robot(self.filter.robot,
+                                                             self.joint_target_config)
+        self.joint_target.set_target(positions, velocities)
+        if self.journal is not None:
+            self.journal({'kind': 'joint_target', 'stamp': float(stamp_s),
+                          'q': _floats(positions),
+                          'v': None if velocities is None else _floats(velocities)})
+        self.nominal = (float(stamp_s), np.zeros(0))
+        self._joint_nominal = True
 
     def on_command_publishers(self, count: int) -> None:
         """Take how many publishers the command topic has (this runner's included)."""
@@ -286,7 +327,12 @@ class CycleSupervisor:
                                reanchored)
         used = self.obstacles_at(target)
         assert self.plan is not None
-        command = self.filter.step(self.plan.q, self.plan.v, used, self.nominal[1], dt)
+        if self._joint_nominal:
+            assert self.joint_target is not None
+            qdd_des = self.joint_target.acceleration(self.plan.q, self.plan.v)
+            command = self.filter.step_joint(self.plan.q, self.plan.v, used, qdd_des, dt)
+        else:
+            command = self.filter.step(self.plan.q, self.plan.v, used, self.nominal[1], dt)
         status, reason = command.result.status.value, command.result.reason or ''
         conflicting = [n for n, s in zip(obstacles.names, statuses) if s == CONFLICT]
         if conflicting:
@@ -349,8 +395,9 @@ class CycleSupervisor:
         if problem:
             return problem
         if self.nominal is None:
-            return 'no nominal acceleration yet'
-        problem = age('nominal acceleration', self.nominal[0])
+            return 'no nominal yet'
+        problem = age('joint target' if self._joint_nominal else 'nominal acceleration',
+                      self.nominal[0])
         if problem:
             return problem
         if self.obstacles is None:
@@ -486,7 +533,8 @@ def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSuperviso
     """Feed a journal's records to ``supervisor``; return the decisions that sent a command.
 
     Records of the kinds a :class:`CycleSupervisor`'s journal writes ('plan', 'measured',
-    'obstacles', 'nominal', 'publishers', 'cycle'), in order. Unknown kinds raise ValueError.
+    'obstacles', 'nominal', 'joint_target', 'publishers', 'cycle'), in order. Unknown kinds
+    raise ValueError.
     """
     decisions = []
     for record in records:
@@ -502,6 +550,8 @@ def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSuperviso
                 *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva')))
         elif kind == 'nominal':
             supervisor.on_nominal(record['stamp'], record['u'])
+        elif kind == 'joint_target':
+            supervisor.on_joint_target(record['stamp'], record['q'], record['v'])
         elif kind == 'publishers':
             supervisor.on_command_publishers(record['count'])
         elif kind == 'cycle':

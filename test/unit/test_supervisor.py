@@ -282,3 +282,86 @@ def test_a_robot_that_holds_still_re_anchors_the_chain_to_it_within_a_few_cycles
             assert np.abs(decision.command.q - held).max() <= \
                 tolerance + V_MAX * (DELAY + 2 * PERIOD)
     assert first is not None and first - 60 <= 3
+
+
+# ----------------------------------------------------------------------- joint-space nominal
+
+
+def _run_joint(sup: CycleSupervisor, times, target, obstacles_at=None, target_age_s=0.0):
+    """As :func:`_run`, with a streamed joint target as the nominal (stamped t + τ − age)."""
+    decisions = []
+    for t in times:
+        sup.on_measured(t, sup.arm.state(t)[0])
+        sup.on_plan(t + DELAY, sup.filter.q.copy(), sup.filter.v.copy())
+        sup.on_joint_target(t + DELAY - target_age_s, target)
+        obstacles = obstacles_at(t) if obstacles_at is not None else _obstacles(t + DELAY)
+        sup.on_obstacles(obstacles)
+        decision = sup.cycle(t)
+        if decision is not None and decision.command is not None:
+            sup.arm.command(t, decision.command.q, decision.command.v)
+        decisions.append(decision)
+    return decisions
+
+
+def test_a_streamed_joint_target_is_reached_within_the_limits(robot, q0) -> None:
+    """MoveIt Servo's stream as the nominal: the arm goes there, no faster than allowed."""
+    sup = _supervisor(robot, q0)
+    target = q0 + np.array([0.4, -0.2, 0.1, 0.0, 0.0, 0.0])
+    decisions = _run_joint(sup, PERIOD * np.arange(400), target)  # 3.2 s
+    assert {d.status for d in decisions} == {'optimal'}
+    np.testing.assert_allclose(decisions[-1].command.q, target, atol=2e-3)
+    velocities = np.array([d.command.v for d in decisions])
+    assert np.abs(velocities).max() <= V_MAX + 1e-9
+    # A task-space nominal again: the line task takes over (the flange accelerates along +y).
+    t = PERIOD * 400
+    _feed(sup, t, sup.filter.q.copy(), sup.filter.v.copy())
+    command = sup.cycle(t).command
+    jac = robot.snapshot(command.q, command.v).task_jacobian
+    assert (jac[:3] @ command.acceleration)[1] > 0.5
+
+
+def test_a_joint_target_toward_a_person_stops_short_of_them(robot, q0) -> None:
+    """The target lies beyond an obstacle on the way: the arm stops clear of it."""
+    sup = _supervisor(robot, q0)
+    flange = robot.snapshot(q0, np.zeros(robot.n)).positions[-1]
+    beyond = q0 + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0])  # joint 1 swings the flange
+    swept = robot.snapshot(q0 + np.array([0.25, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                           np.zeros(robot.n)).positions[-1]
+    column = np.array([swept + [0.0, 0.0, dz] for dz in np.linspace(-0.6, 0.6, 13)])
+    names = [f'person{i}' for i in range(len(column))]
+    decisions = _run_joint(sup, PERIOD * np.arange(400), beyond,
+                           lambda t: _obstacles(t + DELAY, names, column))
+    distances = np.array([d.command.distance.min() for d in decisions])
+    assert distances.min() > 0.0
+    assert abs(decisions[-1].command.q[0] - beyond[0]) > 0.2  # stopped well short
+    assert np.linalg.norm(flange - swept) > 0.1  # the column was really in the way
+
+
+def test_a_stale_joint_target_brakes(robot, q0) -> None:
+    sup = _supervisor(robot, q0)
+    decisions = _run_joint(sup, PERIOD * np.arange(5), q0 + 0.3, target_age_s=1.0)
+    assert {d.status for d in decisions} == {'stale'}
+    assert 'joint target' in decisions[-1].reason and 'old' in decisions[-1].reason
+
+
+def test_a_malformed_joint_target_is_refused_and_the_old_one_kept(robot, q0) -> None:
+    from cbf_safety.core.errors import BadInputError
+    sup = _supervisor(robot, q0)
+    sup.on_joint_target(0.0, q0 + 0.1)
+    for bad in (np.zeros(5), np.full(robot.n, np.nan)):
+        with pytest.raises(BadInputError, match='joint target'):
+            sup.on_joint_target(0.01, bad)
+    np.testing.assert_allclose(sup.joint_target.target[0], q0 + 0.1)
+
+
+def test_the_journal_replays_a_joint_space_run_exactly(robot, q0, tmp_path) -> None:
+    records = []
+    sup = _supervisor(robot, q0, records.append)
+    sent = [d.command.q for d in _run_joint(sup, PERIOD * np.arange(150), q0 + 0.2)]
+    path = tmp_path / 'journal.jsonl'
+    path.write_text(''.join(json.dumps(r) + '\n' for r in records))
+    again = _supervisor(robot, q0)
+    replayed = replay_journal((json.loads(line) for line in path.read_text().splitlines()),
+                              again)
+    assert len(replayed) == len(sent)
+    assert max(np.abs(d.command.q - q).max() for d, q in zip(replayed, sent)) <= 1e-12
