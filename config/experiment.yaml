@@ -47,6 +47,9 @@ safety_filter:
     task_frame: tool0
     qp_solver: proxqp         # or daqp: exact and ~2x faster (cbf_safety bench)
     input_log: ''             # JSON-lines journal of the supervisor's inputs (exact replay)
+    nominal_input: task       # or joint_trajectory / joint_positions (MoveIt Servo's outputs)
+    joint_target_stiffness: 25.0  # [1/s^2] PD law to a streamed joint target
+    joint_target_damping: 10.0    # [1/s]
     controller_topic: forward_position_controller/commands  # ros2_control, '' for none
     controller_joints: ['']   # the controller's joint order; [''] = the URDF's
 

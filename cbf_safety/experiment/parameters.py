@@ -18,6 +18,7 @@ import yaml
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilterConfig
 from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.core.joint_nominal import JointTargetTrackerConfig
 from cbf_safety.core.nominal_task import LineTaskConfig
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint
@@ -96,6 +97,9 @@ class ParameterSpec:
                 return f'{self.name} must be <= {self.high:g}, got {v:g}'
         return None
 
+
+NOMINAL_INPUTS = ('task', 'joint_trajectory', 'joint_positions')
+"""The kinds of nominal the filter takes (``nominal_input``), the default first."""
 
 CONTROLLER_TOPIC = 'forward_position_controller/commands'
 """Where ros2_control's forward_position_controller takes streamed positions (relative)."""
@@ -189,6 +193,18 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('input_log', '', 'JSON-lines file to write every input and cycle the '
                       'supervisor sees, for an exact offline replay; empty for none',
                       read_only=True),
+        ParameterSpec('nominal_input', NOMINAL_INPUTS[0],
+                      "where the nominal motion comes from: 'task' (the line task's "
+                      "nominal/accel), 'joint_trajectory' (trajectory_msgs/JointTrajectory on "
+                      "nominal/joint_trajectory, e.g. MoveIt Servo's) or 'joint_positions' "
+                      "(std_msgs/Float64MultiArray on nominal/joint_positions, in the order of "
+                      "controller_joints)", read_only=True),
+        ParameterSpec('joint_target_stiffness', 25.0,
+                      'K_p of the PD law to a joint target [1/s^2]', 0.0, 1e4,
+                      low_exclusive=True, read_only=True),
+        ParameterSpec('joint_target_damping', 10.0,
+                      'K_d of the PD law to a joint target [1/s]', 0.0, 1e3,
+                      low_exclusive=True, read_only=True),
         ParameterSpec('controller_topic', CONTROLLER_TOPIC,
                       'std_msgs/Float64MultiArray position commands for a ros2_control '
                       'forward_position_controller, sent with every /joint_command; empty '
@@ -344,6 +360,25 @@ def filter_config(values: dict[str, Any]) -> ArmSafetyFilterConfig:
         max_joint_acceleration=_joint_values(values['max_joint_acceleration']),
         period_s=1.0 / float(values['rate']),
         settings=replace(ArmSafetyFilterConfig().settings, qp_solver=str(values['qp_solver'])))
+
+
+def nominal_input(values: dict[str, Any]) -> str:
+    """Return ``safety_filter``'s ``nominal_input``.
+
+    Raises:
+        ConfigError: Not one of :data:`NOMINAL_INPUTS`.
+    """
+    kind = str(values['nominal_input'])
+    if kind not in NOMINAL_INPUTS:
+        raise ConfigError(f'nominal_input must be one of {", ".join(NOMINAL_INPUTS)}, got '
+                          f'{kind!r}')
+    return kind
+
+
+def joint_target_config(values: dict[str, Any]) -> JointTargetTrackerConfig:
+    """Build the gains of the joint-target PD law from ``safety_filter``'s values."""
+    return JointTargetTrackerConfig(stiffness=float(values['joint_target_stiffness']),
+                                    damping=float(values['joint_target_damping']))
 
 
 def supervisor_config(values: dict[str, Any]) -> SupervisorConfig:

@@ -70,6 +70,10 @@ PREDICTED_OBSTACLE_STATE = 'predicted/obstacle_state'
 """/predicted/obstacle_state: the obstacles at t + tau."""
 NOMINAL_ACCEL = 'nominal/accel'
 """/nominal/accel: the line task's Cartesian acceleration."""
+NOMINAL_JOINT_TRAJECTORY = 'nominal/joint_trajectory'
+"""/nominal/joint_trajectory: a streamed joint target (MoveIt Servo's JointTrajectory)."""
+NOMINAL_JOINT_POSITIONS = 'nominal/joint_positions'
+"""/nominal/joint_positions: a streamed joint target (MoveIt Servo's Float64MultiArray)."""
 BARRIER = 'safety_filter/barrier'
 """/safety_filter/barrier: the filter's barrier values."""
 MARKERS = 'safety_filter/markers'
@@ -150,6 +154,10 @@ TOPICS: tuple[Topic, ...] = (
     Topic(PREDICTED_OBSTACLE_STATE, 'trajectory_msgs/msg/MultiDOFJointTrajectory', 'STATE_QOS',
           ('delay_predictor',), ('safety_filter',)),
     Topic(NOMINAL_ACCEL, 'geometry_msgs/msg/AccelStamped', 'STATE_QOS', ('nominal_trajectory',),
+          ('safety_filter',)),
+    Topic(NOMINAL_JOINT_TRAJECTORY, 'trajectory_msgs/msg/JointTrajectory', 'STATE_QOS', (),
+          ('safety_filter',)),
+    Topic(NOMINAL_JOINT_POSITIONS, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS', (),
           ('safety_filter',)),
     Topic(BARRIER, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS', ('safety_filter',), ()),
     Topic(MARKERS, 'visualization_msgs/msg/MarkerArray', 'STATE_QOS', ('safety_filter',), ()),

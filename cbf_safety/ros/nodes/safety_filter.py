@@ -63,14 +63,15 @@ from geometry_msgs.msg import AccelStamped
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
-from trajectory_msgs.msg import MultiDOFJointTrajectory
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.errors import one_line
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
-from cbf_safety.experiment.parameters import filter_config, supervisor_config
+from cbf_safety.experiment.parameters import (filter_config, joint_target_config, nominal_input,
+                                              supervisor_config)
 from cbf_safety.ros import interface
 from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
                                         now_s, obstacle_states, s_to_stamp, stamp_to_s)
@@ -163,7 +164,8 @@ class SafetyFilterNode(CbfNode):
         if values['input_log']:
             self._journal_file = open(values['input_log'], 'w', encoding='utf-8')
             journal = self._write_journal
-        self.supervisor = CycleSupervisor(self.filter, supervisor_config(values), journal)
+        self.supervisor = CycleSupervisor(self.filter, supervisor_config(values), journal,
+                                          joint_target_config(values))
         self.params.validator = self._validate
         self.params.on_change(self._apply)
         self.delay = float(values['delay'])
@@ -204,8 +206,18 @@ class SafetyFilterNode(CbfNode):
         self.obstacles_sub = self.create_subscription(MultiDOFJointTrajectory,
                                                       interface.PREDICTED_OBSTACLE_STATE,
                                                       self._on_obstacles, STATE_QOS)
-        self.create_subscription(AccelStamped, interface.NOMINAL_ACCEL, self._on_nominal,
-                                 STATE_QOS)
+        self.nominal_input = nominal_input(values)
+        if self.nominal_input == 'task':
+            self.nominal_sub = self.create_subscription(
+                AccelStamped, interface.NOMINAL_ACCEL, self._on_nominal, STATE_QOS)
+        elif self.nominal_input == 'joint_trajectory':
+            self.nominal_sub = self.create_subscription(
+                JointTrajectory, interface.NOMINAL_JOINT_TRAJECTORY, self._on_joint_trajectory,
+                STATE_QOS)
+        else:
+            self.nominal_sub = self.create_subscription(
+                Float64MultiArray, interface.NOMINAL_JOINT_POSITIONS, self._on_joint_positions,
+                STATE_QOS)
         self.create_timer(self.period, self._cycle)
         self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
         self.get_logger().info(
@@ -305,6 +317,54 @@ class SafetyFilterNode(CbfNode):
                       a.angular.x, a.angular.y, a.angular.z], dtype=float)
         if np.all(np.isfinite(u)):
             self.supervisor.on_nominal(stamp_to_s(msg.header.stamp), u)
+
+    def _on_joint_target(self, stamp: TimeMsg, positions: np.ndarray,
+                         velocities: np.ndarray | None) -> None:
+        """Hand a joint target (URDF order) to the supervisor, stamped with its effect time.
+
+        The target is where the arm should be now; a stamp of 0 (MoveIt Servo's "start at
+        once") is the arrival time. Like every input it refers to now + τ.
+        """
+        t = stamp_to_s(stamp) if stamp.sec or stamp.nanosec else now_s(self)
+        try:
+            self.supervisor.on_joint_target(t + self.delay, positions, velocities)
+        except CbfSafetyError as err:
+            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: {one_line(err)}',
+                                   throttle_duration_sec=5.0)
+
+    def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
+        if not msg.points:
+            return
+        point = msg.points[0]
+        try:
+            index = [list(msg.joint_names).index(name) for name in self.joint_names]
+        except ValueError:
+            missing = [n for n in self.joint_names if n not in msg.joint_names]
+            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: joint(s) '
+                                   f'{", ".join(missing)} missing', throttle_duration_sec=5.0)
+            return
+        positions = np.asarray(point.positions, dtype=float)
+        velocities = np.asarray(point.velocities, dtype=float)
+        if positions.size != len(msg.joint_names) or velocities.size not in (
+                0, len(msg.joint_names)):
+            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: '
+                                   f'{positions.size} positions, {velocities.size} velocities '
+                                   f'for {len(msg.joint_names)} joints',
+                                   throttle_duration_sec=5.0)
+            return
+        self._on_joint_target(msg.header.stamp, positions[index],
+                              velocities[index] if velocities.size else None)
+
+    def _on_joint_positions(self, msg: Float64MultiArray) -> None:
+        data = np.asarray(msg.data, dtype=float)
+        if data.size != len(self.joint_names):
+            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: {data.size} '
+                                   f'values for {len(self.joint_names)} joints',
+                                   throttle_duration_sec=5.0)
+            return
+        urdf_order = np.empty_like(data)
+        urdf_order[self.controller_order] = data  # given in the controller's joint order
+        self._on_joint_target(TimeMsg(), urdf_order, None)
 
     def _count_publishers(self) -> None:
         topic = self.command_pub.topic_name  # resolved: namespace and remaps
