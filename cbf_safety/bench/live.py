@@ -188,8 +188,13 @@ def _domain(rate_hz: float) -> int:
     return 1 + (os.getpid() * 7 + int(time.time()) + int(rate_hz)) % 100
 
 
+LAYOUTS = ('separate', 'pipeline')
+"""How the hot path's nodes run: each its own process, or all in one ``pipeline`` process."""
+
+
 def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
-               state_rate_hz: float | None = None) -> dict[str, Any]:
+               state_rate_hz: float | None = None, layout: str = LAYOUTS[0]
+               ) -> dict[str, Any]:
     """Run the pipeline over DDS with the filter at ``rate_hz``; return the bench row.
 
     Args:
@@ -200,6 +205,8 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
         state_rate_hz: ``robot_driver_sim``'s ``rate`` (its ``/joint_states``, hence the
             predicted states and the nominal acceleration); default ``rate_hz``, a robot
             interface reporting as often as it is commanded.
+        layout: one of :data:`LAYOUTS`; the executor is ``CBF_SAFETY_EXECUTOR``'s
+            (:func:`cbf_safety.ros.spinning.executor_choice`), reported in the row.
 
     Returns:
         The ``live`` row (docs/INTERFACES.md): ``rate_hz``, ``missed_deadlines``,
@@ -212,20 +219,24 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
     """
     if out is None:
         with tempfile.TemporaryDirectory(prefix='cbf_safety_live_') as scratch:
-            return bench_live(rate_hz, seconds, Path(scratch), state_rate_hz)
+            return bench_live(rate_hz, seconds, Path(scratch), state_rate_hz, layout)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix='bag_', dir=out) as scratch:
         bag, topic = sent_at_stamps_bag(bundled_bag(BAG), Path(scratch) / BAG,
                                         seconds + BAG_MARGIN_S)
-        return _measure(rate_hz, seconds, out, bag, topic, state_rate_hz)
+        return _measure(rate_hz, seconds, out, bag, state_rate_hz, layout)
 
 
-def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
-             state_rate_hz: float | None) -> dict[str, Any]:
+def _measure(rate_hz: float, seconds: float, out: Path, bag: Path,
+             state_rate_hz: float | None, layout: str) -> dict[str, Any]:
     from cbf_safety.experiment.parameters import write_parameter_file
     from cbf_safety.ros.experiment_run import run_parameters
     from cbf_safety.ros.live import StopSignals, wait_until_started
+    from cbf_safety.ros.spinning import executor_choice
+    if layout not in LAYOUTS:
+        raise ValueError(f'layout must be one of {", ".join(LAYOUTS)}, got {layout!r}')
+    processes_run = PIPELINE if layout == 'separate' else ('pipeline',)
     load_before = [round(x, 2) for x in os.getloadavg()]
     values, _ = run_parameters(bag, None)
     values['safety_filter']['rate'] = float(rate_hz)
@@ -237,10 +248,10 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
     subscriber: TimingSubscriber | None = None
     with StopSignals() as stop:
         try:
-            for node in PIPELINE:
+            for node in processes_run:
                 processes.start(node, params_file=param_file)
             subscriber = TimingSubscriber(domain)
-            wait_until_started(processes, PIPELINE, stop)
+            wait_until_started(processes, processes_run, stop)
             subscriber.spin_for(1.0)  # discovery
             _check_running(processes)
             if not stop.requested:
@@ -267,7 +278,8 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
     assert subscriber is not None
     stats = live_statistics(rate_hz, subscriber.samples)
     # The solver that ran, as the filter's start line names it (the parameter asked for it).
-    ran = re.search(r'filtering at \S+ Hz with (\w+)', processes.log('safety_filter'))
+    filter_log = processes.log('safety_filter' if layout == 'separate' else 'pipeline')
+    ran = re.search(r'filtering at \S+ Hz with (\w+)', filter_log)
     solver = ran.group(1) if ran else 'unknown'
     points = len(values['safety_filter']['control_points'])
     row: dict[str, Any] = {
@@ -278,17 +290,23 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path, topic: str,
         'rate_hz': float(rate_hz), 'missed_deadlines': stats.pop('missed_deadlines'),
         'latency_p99_ms': stats.pop('latency_p99_ms'), 'seconds': float(seconds),
         'state_rate_hz': float(values['robot_driver_sim']['rate']), 'bag': BAG,
+        'layout': layout, 'executor': executor_choice(),
         'load_average_before': load_before,
         'load_average': [round(x, 2) for x in os.getloadavg()],
     }
     row.update(stats)
     wall = after[2] - before[2]
-    cores = {node: (after[0][node] - before[0][node]) / wall for node in PIPELINE
+    cores = {node: (after[0][node] - before[0][node]) / wall for node in processes_run
              if node in before[0] and node in after[0]}
     row['cpu_cores'] = {node: round(value, 3) for node, value in cores.items()}
+    row['pipeline_cpu_cores'] = round(sum(cores.values()), 3)
     row['bench_cpu_cores'] = round((after[1] - before[1]) / wall, 3)
-    if 'safety_filter' in cores and stats['commands']:
-        row['filter_cpu_us_per_command'] = cores['safety_filter'] * wall / stats['commands'] * 1e6
+    if stats['commands']:
+        per_command = {node: value * wall / stats['commands'] * 1e6
+                       for node, value in cores.items()}
+        row['cpu_us_per_command'] = {node: round(v, 1) for node, v in per_command.items()}
+        if 'safety_filter' in per_command:
+            row['filter_cpu_us_per_command'] = per_command['safety_filter']
     return row
 
 
@@ -328,13 +346,15 @@ def failed_row(rate_hz: float, error: str) -> dict[str, Any]:
 
 
 def run_live_part(quick: bool, out: Path | None = None,
-                  runs: tuple[tuple[float, float], ...] | None = None) -> list[dict[str, Any]]:
-    """Part 4: one :func:`bench_live` per rate; a run that fails is a ``failed`` row.
+                  runs: tuple[tuple[float, float], ...] | None = None,
+                  layouts: tuple[str, ...] = LAYOUTS) -> list[dict[str, Any]]:
+    """Part 4: one :func:`bench_live` per rate and layout; one that fails is a ``failed`` row.
 
     Args:
         quick: :data:`QUICK` instead of :data:`RATES_HZ` × :data:`FULL_SECONDS`.
         out: folder for each run's logs (``live_<rate>hz/``); default temporary ones.
         runs: (rate Hz, seconds) pairs overriding both.
+        layouts: the layouts to measure at each rate (default both, separate first).
 
     Returns:
         One row per rate. A run that raises (no rclpy, a node that does not start) is a
@@ -343,13 +363,15 @@ def run_live_part(quick: bool, out: Path | None = None,
     plan = runs or (QUICK if quick else tuple((r, FULL_SECONDS) for r in RATES_HZ))
     rows = []
     for rate, seconds in plan:
-        print(f'bench: live pipeline at {rate:g} Hz for {seconds:g} s', flush=True)
-        try:
-            folder = None if out is None else Path(out) / f'live_{rate:g}hz'
-            rows.append(bench_live(rate, seconds, folder))
-        except Exception as err:  # part 4 failing must not cost the other parts' results
-            reason = f'{type(err).__name__}: ' + ' '.join(str(err).split())
-            print(f'bench: live part at {rate:g} Hz failed: {reason}', file=sys.stderr,
+        for layout in layouts:
+            print(f'bench: live pipeline at {rate:g} Hz for {seconds:g} s, {layout}',
                   flush=True)
-            rows.append(failed_row(rate, reason))
+            try:
+                folder = None if out is None else Path(out) / f'live_{rate:g}hz_{layout}'
+                rows.append(bench_live(rate, seconds, folder, layout=layout))
+            except Exception as err:  # part 4 failing must not cost the other parts' results
+                reason = f'{type(err).__name__}: ' + ' '.join(str(err).split())
+                print(f'bench: live part at {rate:g} Hz ({layout}) failed: {reason}',
+                      file=sys.stderr, flush=True)
+                rows.append(dict(failed_row(rate, reason), layout=layout))
     return rows

@@ -109,7 +109,10 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             else:
                 latency = r['latency_p99_ms']
                 measured = (f"{r['rate_hz']:g} Hz: {r['missed_deadlines']} missed, latency "
-                            f"p99 {'—' if latency is None else f'{latency:.1f}'} ms")
+                            f"p99 {'—' if latency is None else f'{latency:.1f}'} ms, "
+                            f"{r.get('pipeline_cpu_cores', float('nan')):.2f} cores")
+            if 'layout' in r:
+                measured = f"{r['layout']}/{r.get('executor', '?')} " + measured
             target = measured + ('; ' + target if target else '; no target')
         if 'unconstrained_share' in r:
             target += f"; no solver needed {100 * r['unconstrained_share']:.0f} %"

@@ -149,11 +149,16 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
 
 
 def _started(processes: NodeProcesses, node: str) -> bool:
-    """Return True once ``node`` has logged its start line (the last step of its set-up)."""
+    """Return True once ``node`` has logged its start line (the last step of its set-up).
+
+    The ``pipeline`` process has started once each of its nodes has.
+    """
     if processes.processes[node].poll() is not None:
         return True
-    return any(line.startswith('[INFO]') and f'[{node}]:' in line
-               for line in processes.log(node).splitlines())
+    lines = processes.log(node).splitlines()
+    names = PIPELINE if node == 'pipeline' else (node,)
+    return all(any(line.startswith('[INFO]') and f'[{name}]:' in line for line in lines)
+               for name in names)
 
 
 def wait_until_started(processes: NodeProcesses, nodes: tuple[str, ...] | list[str],

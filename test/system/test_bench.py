@@ -22,6 +22,7 @@ from cbf_safety.bench.timing_probe import LiveSamples
 from cbf_safety.cli import main
 from cbf_safety.core.barriers import DistanceVelocityBarrier
 from cbf_safety.core.safety_filter import QP_SOLVERS, FilterStatus, SafetyFilterQP
+from cbf_safety.ros.experiment_run import PIPELINE
 
 ROW_KEYS = {'part', 'solver', 'm', 'points', 'obstacles', 'median_us', 'p99_us', 'max_us',
             'max_error', 'status'}
@@ -188,9 +189,16 @@ def test_quick_live_row_measures_the_pipeline_over_dds(report) -> None:
     (the predicted obstacle's stamp lies τ = 0.1 s after it: that would be negative).
     """
     live = [r for r in report['rows'] if r['part'] == 'live']
-    assert [r['rate_hz'] for r in live] == [rate for rate, _ in bench_live.QUICK]
+    assert [(r['rate_hz'], r['layout']) for r in live] == [
+        (rate, layout) for rate, _ in bench_live.QUICK for layout in bench_live.LAYOUTS]
+    assert {r['executor'] for r in live} == {'events'}
+    for row in live:  # each layout's CPU: its processes, per command
+        assert row['status'] == 'ok', row
+        expected = set(PIPELINE) if row['layout'] == 'separate' else {'pipeline'}
+        assert set(row['cpu_us_per_command']) == expected, row['cpu_us_per_command']
+        assert row['pipeline_cpu_cores'] == pytest.approx(sum(row['cpu_cores'].values()),
+                                                          abs=0.01)
     row = live[0]
-    assert row['status'] == 'ok', row
     assert row['solver'] == 'proxqp' and row['m'] == 5 and (row['points'], row['obstacles']) \
         == (5, 1)
     assert isinstance(row['missed_deadlines'], int) and row['missed_deadlines'] >= 0
