@@ -15,7 +15,7 @@ The arguments go into one parameter file with a section per node
 uses): a value handed to launch_ros as a dict would land under ``/**``, which the package
 file's node sections override. ``gamma:=10`` and ``gamma:=10.0`` are the same number; a
 value that is not a number, a bag that cannot be read or a record folder that exists ends
-the launch at once with one line saying why.
+the launch at once, exit status 1, with one line saying why.
 """
 
 import tempfile
@@ -44,8 +44,9 @@ def _nodes(context):
             LaunchConfiguration('gamma').perform(context),
             LaunchConfiguration('record').perform(context), folder)
     except BadInputError as err:
-        return [LogInfo(msg=f'cbf_safety: {err}'),
-                EmitEvent(event=Shutdown(reason=f'bad launch argument: {err}'))]
+        # launch prints it on one line ("Caught exception in launch ...: <err>"), starts no
+        # node and exits 1.
+        raise RuntimeError(f'cbf_safety: {err}') from None
     names = [*PIPELINE, *(['bag_recorder'] if recorded else [])]
     nodes = [Node(package='cbf_safety', executable=name, name=name, output='screen',
                   parameters=[str(params)]) for name in names]
