@@ -21,7 +21,7 @@ the launch at once, exit status 1, with one line saying why.
 import tempfile
 from pathlib import Path
 
-from ament_index_python.packages import get_package_share_directory
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import (DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction,
                             RegisterEventHandler)
@@ -47,6 +47,7 @@ def _nodes(context):
         # launch prints it on one line ("Caught exception in launch ...: <err>"), starts no
         # node and exits 1.
         raise RuntimeError(f'cbf_safety: {err}') from None
+    views = _views(share) if LaunchConfiguration('rviz').perform(context) == 'true' else []
     names = [*PIPELINE, *(['bag_recorder'] if recorded else [])]
     nodes = [Node(package='cbf_safety', executable=name, name=name, output='screen',
                   parameters=[str(params)]) for name in names]
@@ -61,13 +62,26 @@ def _nodes(context):
     lost = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=[EmitEvent(event=Shutdown(reason=f'{name} exited'))]))
         for node, name in zip(nodes, names)]
-    views = _views(share) if LaunchConfiguration('rviz').perform(context) == 'true' else []
     return [LogInfo(msg=f'cbf_safety: parameters in {params}'), *nodes, player, done, *lost,
             *views]
 
 
 def _views(share):
-    """RViz2 with the package's config, and the TF it needs (the arm's links, world)."""
+    """RViz2 with the package's config, and the TF it needs (the arm's links, world).
+
+    Checked before any node starts: a missing package would otherwise end the launch after
+    the pipeline's nodes were started.
+    """
+    missing = []
+    for package in ('robot_state_publisher', 'tf2_ros', 'rviz2'):
+        try:
+            get_package_share_directory(package)
+        except PackageNotFoundError:
+            missing.append(package)
+    if missing:
+        raise RuntimeError(f'cbf_safety: rviz:=true needs {", ".join(missing)} (e.g. apt '
+                           f'install ros-jazzy-rviz2 ros-jazzy-robot-state-publisher '
+                           f'ros-jazzy-tf2-ros); nothing started')
     urdf = (share / 'urdf' / 'fanuc_cr15ia_like.urdf').read_text()
     return [
         Node(package='robot_state_publisher', executable='robot_state_publisher',
