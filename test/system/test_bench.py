@@ -213,7 +213,8 @@ def test_quick_live_row_measures_the_pipeline_over_dds(report) -> None:
 def test_no_node_outlives_the_live_part(report) -> None:
     """Every node of the live run was stopped: none still runs with its parameter file."""
     folder = Path(report['plot']).parent
-    param_files = sorted(folder.glob('live_*hz/parameters.yaml'))
+    param_files = sorted(folder.glob('live_*hz_*/parameters.yaml'))
+    assert len(param_files) == len(bench_live.QUICK) * len(bench_live.LAYOUTS)
     assert param_files
     for param_file in param_files:
         found = subprocess.run(['pgrep', '-f', str(param_file)], capture_output=True,
@@ -282,11 +283,12 @@ def test_live_statistics_without_commands() -> None:
 
 def test_a_failed_live_run_is_a_failed_row_not_a_crash(monkeypatch) -> None:
     """A run that raises becomes a ``failed`` row with the reason, NOT met in the table."""
-    def broken(rate_hz, seconds, out=None):
+    def broken(rate_hz, seconds, out=None, layout='separate'):
         raise RuntimeError('safety_filter exited (code 2): bad parameter')
     monkeypatch.setattr(bench_live, 'bench_live', broken)
     rows = bench_live.run_live_part(True)
-    assert [r['status'] for r in rows] == ['failed']
+    assert [(r['status'], r['layout']) for r in rows] == [('failed', 'separate'),
+                                                          ('failed', 'pipeline')]
     assert 'safety_filter exited' in rows[0]['error']
     bench_report._add_ratios_and_targets(rows)
     assert rows[0]['met'] is False

@@ -65,7 +65,7 @@ def _installed_env(install: Path, domain: int) -> dict[str, str]:
 def test_python_package_is_installed_with_its_urdfs(install: Path) -> None:
     """The install tree's site-packages holds the package, its nodes and its URDFs."""
     site = next((install / 'lib').glob('python3*/site-packages')) / 'cbf_safety'
-    for module in ('core/safety_filter.py', 'nodes/safety_filter.py', 'cli.py'):
+    for module in ('core/safety_filter.py', 'ros/nodes/safety_filter.py', 'cli.py'):
         assert (site / module).is_file(), module
     assert sorted(p.name for p in (site / 'urdf').glob('*.urdf')) == [
         'fanuc_cr15ia_like.urdf', 'puma560.urdf']
