@@ -77,9 +77,15 @@ class BagRecorderNode(CbfNode):
         self.written: Counter[str] = Counter()
         self.subscribed: dict[str, str] = {}
         self._skipped: set[str] = set()
-        self.create_timer(DISCOVERY_PERIOD_S, self._discover)
-        self.create_timer(FLUSH_PERIOD_S, self._flush)
-        self._discover()
+        try:
+            self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+            self.create_timer(FLUSH_PERIOD_S, self._flush)
+            self._discover()
+        except BaseException:
+            # Stopped while starting (SIGINT shuts the context down under _discover): the
+            # node is never handed back to be destroyed, so the bag is closed here, readable.
+            self.writer.close()
+            raise
         what = 'all topics' if self.record_all else ', '.join(sorted(self.wanted))
         self.get_logger().info(f'recording {what} to {self.writer.folder}')
 
