@@ -13,6 +13,7 @@ import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from cbf_safety.core.errors import CbfSafetyError, ConfigError, one_line
 from cbf_safety.ros import node_parameters
@@ -132,12 +133,14 @@ def udp_transport() -> Iterator[None]:
 class ShutdownRequest:
     """Notes SIGINT/SIGTERM without interrupting a callback; install before ``rclpy.init``.
 
-    rclpy's own signal handler shuts the context down (``rclpy.spin`` then raises
-    ``ExternalShutdownException`` between callbacks) and calls the handler that was there
-    before it. With Python's default SIGINT handler that is a ``KeyboardInterrupt`` raised
-    wherever the interpreter happens to be, e.g. halfway through writing a bag. The handler
-    installed here only records that a shutdown was asked for, so a callback that raced
-    with the shutdown (its publish finds the context gone) can be told apart from a failure.
+    The nodes run without rclpy's own signal handler (``SignalHandlerOptions.NO``): that one
+    shuts the context down the moment the signal arrives, so a callback running then (a
+    tracker publishing its estimate) fails to publish, and the EventsExecutor logs that as
+    FATAL with a traceback. With Python's default SIGINT handler a ``KeyboardInterrupt``
+    would be raised wherever the interpreter happens to be, e.g. halfway through writing a
+    bag. The handler installed here only records that a shutdown was asked for; the spin
+    loop sees it within :data:`SPIN_WAKE_S`, and the nodes are destroyed before the context
+    is shut down.
     """
 
     def __init__(self) -> None:
@@ -235,7 +238,7 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
         return EXIT_BAD_INPUT
     built: list[Node] = []
     with udp_transport():
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         for node_class, name in nodes:
             try:
                 node = create_node(node_class, name)
