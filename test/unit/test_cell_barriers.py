@@ -13,14 +13,11 @@ import pinocchio as pin
 import pytest
 
 from cbf_safety.core import (ArmBarrier, ArmSafetyFilter, ArmSafetyFilterConfig, BarrierRows,
-                             BoxBarrier, ConfigError, ControlPoint, FilterStatus,
+                             BoxBarrier, ConfigError, FLANGE_DOWN, FilterStatus,
                              KinematicsSnapshot, ObstacleBarrier, ObstacleSet, PlaneBarrier,
-                             RobotModel, bundled_urdf_path, distance_velocity_rows, solve_pose)
+                             RobotModel, distance_velocity_rows)
+from support.arm import POINTS, five_point_arm, line_start_pose
 
-#: The experiment's control points on the CR-15iA-like arm: (frame, radius m).
-POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10), ('wrist', 0.10),
-          ('flange', 0.08))
-FLANGE_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 CONFIG = ArmSafetyFilterConfig()
 DT = CONFIG.period_s
 FLANGE = 4  # index of the flange control point
@@ -29,15 +26,13 @@ FLANGE = 4  # index of the flange control point
 @pytest.fixture(scope='module')
 def robot() -> RobotModel:
     """The bundled arm with five control points and the task frame tool0."""
-    points = [ControlPoint(name, name, np.zeros(3), radius) for name, radius in POINTS]
-    return RobotModel(bundled_urdf_path('fanuc_cr15ia_like'), points, 'tool0')
+    return five_point_arm()
 
 
 @pytest.fixture(scope='module')
 def q0(robot: RobotModel) -> np.ndarray:
     """Flange at (0.8, −0.4, 0.5), pointing down."""
-    return solve_pose(robot, np.array([0.8, -0.4, 0.5]), FLANGE_DOWN,
-                      np.array([-0.46, 0.3, -0.3, 0.0, -1.3, 0.0]))
+    return line_start_pose(robot)
 
 
 def _point_snapshot(p, v) -> KinematicsSnapshot:

@@ -8,14 +8,11 @@ stops short of an obstacle on the way.
 import numpy as np
 import pytest
 
-from cbf_safety.core import (ArmSafetyFilter, ArmSafetyFilterConfig, BadInputError,
-                             ConfigError, ControlPoint, FilterStatus, JointTargetTracker,
-                             JointTargetTrackerConfig, ObstacleSet, RobotModel,
-                             bundled_urdf_path, solve_pose)
+from cbf_safety.core import (ArmSafetyFilter, ArmSafetyFilterConfig, BadInputError, ConfigError,
+                             FilterStatus, JointTargetTracker, JointTargetTrackerConfig,
+                             ObstacleSet, RobotModel)
+from support.arm import five_point_arm, line_start_pose
 
-POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10), ('wrist', 0.10),
-          ('flange', 0.08))
-FLANGE_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 CONFIG = ArmSafetyFilterConfig()
 FLANGE = 4
 #: Discrete-time dip of h below 0 at Δt = 8 ms while held at a barrier (see
@@ -26,15 +23,13 @@ DIP_M = 2.5e-3
 @pytest.fixture(scope='module')
 def robot() -> RobotModel:
     """The bundled arm with five control points and the task frame tool0."""
-    points = [ControlPoint(name, name, np.zeros(3), radius) for name, radius in POINTS]
-    return RobotModel(bundled_urdf_path('fanuc_cr15ia_like'), points, 'tool0')
+    return five_point_arm()
 
 
 @pytest.fixture(scope='module')
 def q0(robot: RobotModel) -> np.ndarray:
     """Flange at (0.8, −0.4, 0.5), pointing down."""
-    return solve_pose(robot, np.array([0.8, -0.4, 0.5]), FLANGE_DOWN,
-                      np.array([-0.46, 0.3, -0.3, 0.0, -1.3, 0.0]))
+    return line_start_pose(robot)
 
 
 def _target(q0: np.ndarray) -> np.ndarray:
