@@ -228,7 +228,8 @@ def test_two_arms_in_namespaces_on_one_domain_each_keep_their_own_obstacle_clear
     # includes the 5 cm safety margin; the distance above is without it).
     h = np.array([min(msg.data) for _, msg in barriers if np.all(np.isfinite(msg.data))])
     assert h.size > 100 and h.min() < 0.1, h.min()
-    assert arm2_y[0] < arm2_y.max() - 0.05  # it did move towards the box before stopping
+    arm2_all = flange_y(states['arm2'])  # from its start, before both filters were optimal
+    assert arm2_all[0] < arm2_all.max() - 0.05  # it did move towards the box before stopping
     # One publisher on each command topic, as the filters and the drivers count it.
     for arm in ('arm1', 'arm2'):
         reports = diagnostics_of(diagnostics, f'{arm}/safety_filter')
