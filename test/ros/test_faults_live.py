@@ -107,7 +107,11 @@ def test_the_node_is_the_supervisor_its_input_log_replays_to_the_same_commands(r
                     float(np.abs(decision.command.v - v_live).max()))
     assert worst <= 1e-9
     # Every command the node sent once the probe was matched reached it, in order.
-    sent = [d.stamp_s for d in decisions if stamps[0] <= d.stamp_s <= stamps[-1]]
+    # Compared in whole nanoseconds, as the stamps travel: a float second and its message
+    # stamp (rounded to the ns) may differ in the last bit, which at the window's ends
+    # would drop a command that did arrive.
+    first, last = round(stamps[0] * 1e9), round(stamps[-1] * 1e9)
+    sent = [d.stamp_s for d in decisions if first <= round(d.stamp_s * 1e9) <= last]
     assert len(sent) == len(stamps)
     rate_q, rate_v = _stamp_rates(run.commands)
     assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
