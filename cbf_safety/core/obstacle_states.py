@@ -58,6 +58,10 @@ class ObstacleStates:
         positions: (k, 3) m.
         velocities: (k, 3) m/s.
         accelerations: (k, 3) m/s².
+        measured_s: for a prediction, the stamp of the estimate it was extrapolated from
+            (the motion-capture sample's time), s; None when these are the estimates
+            themselves (``stamp_s`` is then that time). A prediction stamped now + τ says
+            nothing of how old its data are: the supervisor judges this stamp.
     """
 
     stamp_s: float
@@ -65,6 +69,12 @@ class ObstacleStates:
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
+    measured_s: float | None = None
+
+    @property
+    def source_stamp_s(self) -> float:
+        """Stamp of the measurement behind these points, s (``measured_s`` or ``stamp_s``)."""
+        return self.stamp_s if self.measured_s is None else self.measured_s
 
     def statuses(self) -> list[str]:
         """Status of each point (confirmed, unconfirmed or conflict)."""

@@ -15,7 +15,11 @@ Section VII-B), in this order:
    nominal (acceleration or joint target) or an obstacle prediction older than
    ``obstacle_timeout_s`` (or
    none yet, or no obstacle tracked) means no QP is trusted: brake (``stale``). A stamp in
-   the future (beyond ``max_future_s``) is not fresh data either.
+   the future (beyond ``max_future_s``) is not fresh data either. An obstacle prediction is
+   also judged by the stamp of the estimate it was made from (``measured_s``), against t:
+   older than ``obstacle_timeout_s`` or ahead by more than ``max_future_s`` is ``stale``,
+   however fresh the prediction (a steady stream of old or future stamps: a lagging
+   upstream, a mocap host whose clock is off).
 3. **Another publisher on the command topic** (the node counts them; offline there is
    none): brake and report ``conflict``.
 4. **Obstacle points that are not confirmed estimates** (see :mod:`.obstacle_states`): a
@@ -241,7 +245,7 @@ class CycleSupervisor:
         """Take the obstacle points predicted to ``states.stamp_s``."""
         if self.journal is not None:
             self.journal({'kind': 'obstacles', 'stamp': float(states.stamp_s),
-                          'names': list(states.names),
+                          'measured': states.measured_s, 'names': list(states.names),
                           'p': np.asarray(states.positions, dtype=float).tolist(),
                           'v': np.asarray(states.velocities, dtype=float).tolist(),
                           'a': np.asarray(states.accelerations, dtype=float).tolist()})
@@ -404,7 +408,11 @@ class CycleSupervisor:
             return 'no obstacle estimate yet'
         if not self.obstacles.names:
             return 'no obstacle tracked'
-        return age('obstacle estimate', self.obstacles.stamp_s)
+        problem = age('obstacle estimate', self.obstacles.stamp_s)
+        if problem or self.obstacles.measured_s is None:
+            return problem
+        # The measurement behind the prediction, on this host's clock at t = target - τ.
+        return age('obstacle estimate', self.obstacles.measured_s + self.config.delay_s)
 
     def _reanchor(self, now_s: float) -> bool:
         """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
@@ -547,7 +555,8 @@ def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSuperviso
             k = len(record['names'])
             supervisor.on_obstacles(ObstacleStates(
                 record['stamp'], list(record['names']),
-                *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva')))
+                *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva'),
+                record.get('measured')))
         elif kind == 'nominal':
             supervisor.on_nominal(record['stamp'], record['u'])
         elif kind == 'joint_target':

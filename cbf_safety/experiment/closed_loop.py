@@ -245,7 +245,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
                                                      report.velocities, report.accelerations,
                                                      t + delay)
-                supervisor.on_obstacles(ObstacleStates(t + delay, report.names, p, v, a))
+                supervisor.on_obstacles(ObstacleStates(t + delay, report.names, p, v, a,
+                                                       report.stamp_s))
             else:
                 supervisor.on_obstacles(report)
             estimate = tracker.estimate(obstacle_name, t)

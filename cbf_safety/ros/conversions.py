@@ -10,6 +10,7 @@ import importlib
 from typing import Any
 
 import numpy as np
+from builtin_interfaces.msg import Duration as DurationMsg
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Transform, Twist
@@ -99,12 +100,23 @@ def joint_arrays_or_warn(node: Node, msg: JointState, names: list[str], topic: s
 
 
 def obstacle_state_msg(states: ObstacleStates) -> MultiDOFJointTrajectory:
-    """Build the ``/obstacle/state`` message: one point, obstacle k in slot k."""
+    """Build the ``/obstacle/state`` message: one point, obstacle k in slot k.
+
+    The header stamp is ``stamp_s``, the time the states refer to; the point's
+    ``time_from_start`` is how far they were extrapolated from the estimate behind them
+    (``stamp_s − measured_s``: τ-ish for ``/predicted/obstacle_state``, negative for an
+    estimate stamped after the prediction time, zero for the tracker's own estimates), so a
+    reader recovers the measurement's stamp as header stamp − time_from_start.
+    """
     msg = MultiDOFJointTrajectory()
     msg.header.stamp = s_to_stamp(states.stamp_s)
     msg.header.frame_id = WORLD_FRAME
     msg.joint_names = list(states.names)
     point = MultiDOFJointTrajectoryPoint()
+    if states.measured_s is not None:
+        ahead_ns = round(states.stamp_s * 1e9) - round(states.measured_s * 1e9)
+        sec, nanosec = divmod(ahead_ns, 1_000_000_000)
+        point.time_from_start = DurationMsg(sec=sec, nanosec=nanosec)
     for p, v, a in zip(states.positions, states.velocities, states.accelerations):
         transform = Transform()
         transform.translation.x, transform.translation.y, transform.translation.z = (
@@ -146,8 +158,12 @@ def obstacle_states(msg: MultiDOFJointTrajectory) -> ObstacleStates:
     if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))
             and np.all(np.isfinite(accelerations))):
         raise ValueError('non-finite obstacle state')
-    return ObstacleStates(stamp_to_s(msg.header.stamp), list(msg.joint_names), positions,
-                          velocities, accelerations)
+    stamp = stamp_to_s(msg.header.stamp)
+    ahead = point.time_from_start
+    measured = (stamp - (ahead.sec + ahead.nanosec * 1e-9)
+                if ahead.sec or ahead.nanosec else None)
+    return ObstacleStates(stamp, list(msg.joint_names), positions, velocities, accelerations,
+                          measured)
 
 
 def status_name(node: Node, name: str) -> str:

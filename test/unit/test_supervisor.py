@@ -114,6 +114,34 @@ def test_an_old_or_future_input_brakes_and_says_which(robot, q0, stale_input):
                   + 1e-12)
 
 
+@pytest.mark.parametrize('skew_s, expected', [
+    (-0.3, 'obstacle estimate 0.300 s old'),
+    (0.2, 'obstacle estimate stamped 0.200 s in the future'),
+    (-0.05, None), (0.04, None)])
+def test_a_fresh_prediction_of_an_old_or_future_estimate_is_not_fresh(
+        robot, q0, skew_s, expected):
+    """The predictor stamps its prediction now + τ whatever the estimate's stamp: the stamp
+    of the measurement behind it (``measured_s``) is judged against t, so a steady stream of
+    estimates 0.3 s old (a lagging upstream, a mocap host's clock behind) or 0.2 s ahead (a
+    clock ahead) brakes, while 50 ms behind or 40 ms ahead stays optimal."""
+    sup = _supervisor(robot, q0)
+    _run(sup, PERIOD * np.arange(1, 40))
+    t = 40 * PERIOD
+    q, v = sup.filter.q.copy(), sup.filter.v.copy()
+    sup.on_measured(t, q)
+    sup.on_plan(t + DELAY, q, v)
+    sup.on_nominal(t + DELAY, U_TOWARD_END)
+    fresh = _obstacles(t + DELAY)
+    sup.on_obstacles(ObstacleStates(fresh.stamp_s, fresh.names, fresh.positions,
+                                    fresh.velocities, fresh.accelerations, t + skew_s))
+    decision = sup.cycle(t)
+    if expected is None:
+        assert decision.status == 'optimal', decision.reason
+    else:
+        assert decision.status == 'stale' and decision.reason.startswith(expected), \
+            decision.reason
+
+
 def test_an_unconfirmed_point_brakes_even_far_away(robot, q0):
     """A point whose motion nobody knows is never 'optimal at task speed': brake, name it."""
     sup = _supervisor(robot, q0)

@@ -10,7 +10,10 @@ must reason about the robot and the obstacle then. This node wraps the core
   the joint state at t + τ, stamped t + τ;
 - on each ``/obstacle/state`` it publishes ``/predicted/obstacle_state``: the estimates
   extrapolated (constant velocity, or constant acceleration with ``predict_acceleration``)
-  to now + τ, stamped now + τ (the time the prediction refers to).
+  to now + τ, stamped now + τ (the time the prediction refers to), the estimate's own stamp
+  kept in the point's ``time_from_start`` (now + τ − estimate stamp), so that the filter
+  judges the age of the measurement, not of the prediction (a stream of old or
+  future-stamped estimates, e.g. from a host whose clock is off, is not made fresh here).
 
 With ``delay`` = 0 both predictions are the inputs, restamped.
 """
@@ -115,8 +118,8 @@ class DelayPredictorNode(CbfNode):
                 target)
         else:
             p = v = a = np.zeros((0, 3))
-        self.obstacle_pub.publish(obstacle_state_msg(ObstacleStates(target, states.names,
-                                                                    p, v, a)))
+        self.obstacle_pub.publish(obstacle_state_msg(ObstacleStates(
+            target, states.names, p, v, a, states.source_stamp_s)))
 
 
 def main(args: list[str] | None = None) -> int:
