@@ -20,7 +20,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import yaml
 
@@ -113,7 +113,8 @@ class NodeProcesses:
         self.processes: dict[str, subprocess.Popen] = {}
 
     def start(self, node: str, *overrides: str, params_file: Path | None = None,
-              namespace: str = '') -> subprocess.Popen:
+              namespace: str = '', remaps: Sequence[str] = (),
+              prefix: Sequence[str] = ()) -> subprocess.Popen:
         """Start ``node`` with a parameter file and ``name:=value`` overrides.
 
         Overrides go in as ``-p <node>:<name>:=<value>``, a rule scoped to the node: a plain
@@ -125,11 +126,17 @@ class NodeProcesses:
         namespaced node and the file's node section does not reach it, so it gets its own
         file (:func:`namespaced_parameters`, written to the log folder) and plain
         ``-p <name>:=<value>`` overrides: the same parameters as without a namespace.
+
+        ``remaps`` are ``from:=to`` rules (``-r``); ``prefix`` is a command the node runs
+        under, e.g. ``('ip', 'netns', 'exec', 'host_b')`` or ``('taskset', '-c', '1')``; it
+        must exec the node, so that signals to the group reach it.
         """
         key = process_key(node, namespace)
-        args = [str(node_executable(node)), '--ros-args']
+        args = [*prefix, str(node_executable(node)), '--ros-args']
         if namespace:
             args += ['-r', f'__ns:=/{namespace.strip("/")}']
+        for remap in remaps:
+            args += ['-r', remap]
         if params_file is not None and namespace:
             own = self.log_folder / f'{self._log_name(key)}.params.yaml'
             own.write_text(yaml.safe_dump(namespaced_parameters(params_file, node, namespace)))

@@ -39,21 +39,16 @@ from cbf_safety.cli import main
 from cbf_safety.experiment.bag_io import ResultBagWriter, stamp_fields
 from cbf_safety.experiment.closed_loop import ExperimentConfig
 from cbf_safety.experiment.parameters import load_parameter_file
-from support.fault_helpers import (DEEP, OBSTACLE_TOPIC, STAMP_TOLERANCE, WALK_AROUND, clearances,
-                                   command_arrays, diagnostics_of, start_tracker_with_publisher,
-                                   write_pieces)
+from support.fault_helpers import (DEEP, LATENCY_S, OBSTACLE_TOPIC, WALK_AROUND,
+                                   assert_brakes_and_holds, assert_within_joint_limits,
+                                   clearances, command_arrays, diagnostics_of, stale_reports,
+                                   start_tracker_with_publisher, write_pieces)
 from support.node_harness import CONFIG, NodeProcesses, RosProbe, private_domain
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
             'obstacle_tracker')
 _FILE = load_parameter_file(CONFIG)
-RATE_HZ = float(_FILE['safety_filter']['rate'])
-TIMEOUT_S = float(_FILE['safety_filter']['obstacle_timeout'])
-ACCEL_LIMIT = float(_FILE['safety_filter']['max_joint_acceleration'][0])  # rad/s², all joints
-SPEED_LIMIT = float(_FILE['safety_filter']['max_joint_velocity'][0])  # rad/s
 LINE_SPEED = float(_FILE['nominal_trajectory']['speed'])  # m/s
-LATENCY_S = 0.15
-"""Allowance for DDS hops, the filter's cycle phase and a loaded machine, s."""
 
 OK = int.from_bytes(DiagnosticStatus.OK, 'little')
 WARN = int.from_bytes(DiagnosticStatus.WARN, 'little')
@@ -81,45 +76,6 @@ def start_pipeline(processes: NodeProcesses, probe: RosProbe) -> Recording:
     for node in PIPELINE:
         probe.parameters(node, timeout=30.0)
     return recording
-
-
-def rest_after(received: np.ndarray, v: np.ndarray, after: float) -> int:
-    """Index of the first command received after ``after`` with every velocity exactly 0."""
-    (index,) = np.flatnonzero((received > after) & np.all(v == 0.0, axis=1))[:1]
-    return int(index)
-
-
-def assert_within_joint_limits(v: np.ndarray, stamps: np.ndarray) -> float:
-    """Every command: |q̇| within its limit, |q̈| (between two commands' stamps) within its
-    limit (the filter integrates over the time since its last command, not the period)."""
-    qdd = np.abs(np.diff(v, axis=0)) / np.diff(stamps)[:, None]
-    assert np.abs(v).max() <= SPEED_LIMIT * (1 + 1e-9)
-    assert qdd.max() <= ACCEL_LIMIT * (1 + STAMP_TOLERANCE), qdd.max()
-    return float(qdd.max())
-
-
-def assert_brakes_and_holds(received: np.ndarray, q: np.ndarray, v: np.ndarray,
-                            lost: float, until: float) -> tuple[float, int]:
-    """After data are lost at ``lost``: at rest in time, then the same position until ``until``.
-
-    Returns the time from ``lost`` to rest (s) and the index of the first command at rest.
-    """
-    before = (received > lost - 0.5) & (received <= lost)
-    speed = float(np.abs(v[before]).max())
-    assert speed > 0.05, 'the robot was not moving when the data stopped'
-    first = rest_after(received, v, lost)
-    stop_s = float(received[first] - lost)
-    assert stop_s < TIMEOUT_S + speed / ACCEL_LIMIT + LATENCY_S, stop_s
-    held = (received >= received[first]) & (received < until)
-    assert np.count_nonzero(held) > 0.5 * RATE_HZ * (until - received[first])
-    assert np.all(v[held] == 0.0)
-    assert np.all(q[held] == q[first])
-    return stop_s, first
-
-
-def stale_reports(recording: Recording, start: float, end: float) -> list[dict[str, Any]]:
-    """Filter reports received in (start, end), which cover only cycles after ``start``."""
-    return [r for r in recording.filter_reports() if start + 0.12 < r['received'] < end]
 
 
 # ----------------------------------------------------------------------- 1. data stop
@@ -155,7 +111,7 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path)
     qdd_max = assert_within_joint_limits(v, stamps)
     stop_s, _ = assert_brakes_and_holds(received, q, v, lost, back)
 
-    stale = stale_reports(run, lost + stop_s, back)
+    stale = stale_reports(run.filter_reports(), lost + stop_s, back)
     assert len(stale) > 15
     for report in stale:
         assert report['level'] == WARN and report['fallback'] == 'stale', report
@@ -245,7 +201,7 @@ def test_killed_tracker_stops_the_robot_a_restarted_one_resumes_and_lost_joint_s
     qdd_max = assert_within_joint_limits(v, stamps)
     # Killed tracker: stop and hold until the new tracker's estimates arrive.
     tracker_stop_s, _ = assert_brakes_and_holds(received, q, v, killed, restarted)
-    stale = stale_reports(run, killed + tracker_stop_s, restarted)
+    stale = stale_reports(run.filter_reports(), killed + tracker_stop_s, restarted)
     assert len(stale) >= 3  # 10 Hz nominally, fewer on a loaded machine
     assert all(r['level'] == WARN and r['message'].startswith('stale: obstacle estimate')
                for r in stale), stale
@@ -256,7 +212,7 @@ def test_killed_tracker_stops_the_robot_a_restarted_one_resumes_and_lost_joint_s
     last_state = max(t for t, _ in run.states)
     assert last_state < lost + 0.1
     driver_stop_s, _ = assert_brakes_and_holds(received, q, v, lost, end)
-    stale = stale_reports(run, lost + driver_stop_s, end)
+    stale = stale_reports(run.filter_reports(), lost + driver_stop_s, end)
     assert len(stale) > 3
     assert all(r['level'] == WARN and r['message'].startswith('stale: joint state')
                for r in stale), stale

@@ -22,6 +22,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.experiment.bag_io import ResultBagWriter, read_obstacle_recording
 from cbf_safety.experiment.closed_loop import ExperimentConfig
+from cbf_safety.experiment.parameters import load_parameter_file
 
 ROOT = Path(__file__).resolve().parents[2]
 WALK_AROUND = ROOT / 'bags' / 'walk_around'
@@ -30,6 +31,13 @@ STAMP_TOLERANCE = 1e-4
 """Relative allowance on rates computed from two commands' stamps: the nodes' clock in float
 seconds since the epoch resolves 0.24 µs, 3e-5 of an 8 ms period (the integration step and
 the stamp's nanoseconds can differ by that much)."""
+_FILTER = load_parameter_file(ROOT / 'config' / 'experiment.yaml')['safety_filter']
+RATE_HZ = float(_FILTER['rate'])
+TIMEOUT_S = float(_FILTER['obstacle_timeout'])
+ACCEL_LIMIT = float(_FILTER['max_joint_acceleration'][0])  # rad/s², all joints
+SPEED_LIMIT = float(_FILTER['max_joint_velocity'][0])  # rad/s
+LATENCY_S = 0.15
+"""Allowance for DDS hops, the filter's cycle phase and a loaded machine, s."""
 MAX_TRACK_GAP_S = 0.2
 """Longest gap between two played samples that clearance interpolates across, s."""
 DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
@@ -147,3 +155,43 @@ def diagnostics_of(received: list[tuple[float, Any]], name: str) -> list[dict[st
                              message=status.message, received=t)
                 out.append(entry)
     return out
+
+
+def rest_after(received: np.ndarray, v: np.ndarray, after: float) -> int:
+    """Index of the first command received after ``after`` with every velocity exactly 0."""
+    (index,) = np.flatnonzero((received > after) & np.all(v == 0.0, axis=1))[:1]
+    return int(index)
+
+
+def assert_within_joint_limits(v: np.ndarray, stamps: np.ndarray) -> float:
+    """Every command: |q̇| within its limit, |q̈| (between two commands' stamps) within its
+    limit (the filter integrates over the time since its last command, not the period)."""
+    qdd = np.abs(np.diff(v, axis=0)) / np.diff(stamps)[:, None]
+    assert np.abs(v).max() <= SPEED_LIMIT * (1 + 1e-9)
+    assert qdd.max() <= ACCEL_LIMIT * (1 + STAMP_TOLERANCE), qdd.max()
+    return float(qdd.max())
+
+
+def assert_brakes_and_holds(received: np.ndarray, q: np.ndarray, v: np.ndarray,
+                            lost: float, until: float) -> tuple[float, int]:
+    """After data are lost at ``lost``: at rest in time, then the same position until ``until``.
+
+    Returns the time from ``lost`` to rest (s) and the index of the first command at rest.
+    """
+    before = (received > lost - 0.5) & (received <= lost)
+    speed = float(np.abs(v[before]).max())
+    assert speed > 0.05, 'the robot was not moving when the data stopped'
+    first = rest_after(received, v, lost)
+    stop_s = float(received[first] - lost)
+    assert stop_s < TIMEOUT_S + speed / ACCEL_LIMIT + LATENCY_S, stop_s
+    held = (received >= received[first]) & (received < until)
+    assert np.count_nonzero(held) > 0.5 * RATE_HZ * (until - received[first])
+    assert np.all(v[held] == 0.0)
+    assert np.all(q[held] == q[first])
+    return stop_s, first
+
+
+def stale_reports(reports: list[dict[str, Any]], start: float, end: float
+                  ) -> list[dict[str, Any]]:
+    """Filter reports received in (start, end), which cover only cycles after ``start``."""
+    return [r for r in reports if start + 0.12 < r['received'] < end]

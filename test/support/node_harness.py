@@ -16,7 +16,7 @@ import os
 import subprocess
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -44,13 +44,15 @@ class NodeProcesses(launcher.NodeProcesses):
         self.folder = Path(folder)
 
     def start(self, node: str, *overrides: str, params_file: bool = True,
-              namespace: str = '') -> subprocess.Popen:
+              namespace: str = '', remaps: Sequence[str] = (),
+              prefix: Sequence[str] = ()) -> subprocess.Popen:
         """Start ``node`` with config/experiment.yaml and node-scoped overrides.
 
-        With ``namespace`` (``'/arm1'``) the node runs in it and is ``'/arm1/<node>'`` here.
+        With ``namespace`` (``'/arm1'``) the node runs in it and is ``'/arm1/<node>'`` here;
+        ``remaps`` and ``prefix`` as in :meth:`launcher.NodeProcesses.start`.
         """
         return super().start(node, *overrides, params_file=CONFIG if params_file else None,
-                             namespace=namespace)
+                             namespace=namespace, remaps=remaps, prefix=prefix)
 
 
 class RosProbe:
