@@ -186,10 +186,13 @@ def test_walk_around_goes_around_the_front_and_to_the_arm(recs):
 
 
 def test_script_rebuilds_identical_bags(recs, tmp_path):
-    """`bags/make_bags.py` (seeded) writes the same stamps and positions again."""
+    """`bags/make_bags.py` (seeded) writes the same stamps again, and the same positions to
+    1e-12 m: numpy's vectorised sin/cos may round the last bit differently on another CPU
+    (seen: 115 of 14754 coordinates 1 ulp apart on another machine of the same kind)."""
     make_bags = load_make_bags()
     for name in DURATIONS:
         make_bags.build(name, tmp_path)
         again = read_obstacle_recording(tmp_path / name)
-        for field in ('stamps_s', 'log_stamps_s', 'positions'):
+        for field in ('stamps_s', 'log_stamps_s'):
             np.testing.assert_array_equal(getattr(again, field), getattr(recs[name], field))
+        np.testing.assert_allclose(again.positions, recs[name].positions, rtol=0, atol=1e-12)
