@@ -42,7 +42,7 @@ from cbf_safety.experiment.parameters import load_parameter_file
 from support.fault_helpers import (DEEP, LATENCY_S, OBSTACLE_TOPIC, WALK_AROUND,
                                    assert_brakes_and_holds, assert_within_joint_limits,
                                    clearances, command_arrays, diagnostics_of, stale_reports,
-                                   start_tracker_with_publisher, write_pieces)
+                                   stamp_s, start_tracker_with_publisher, write_pieces)
 from support.node_harness import CONFIG, NodeProcesses, RosProbe, private_domain
 
 PIPELINE = ('robot_driver_sim', 'delay_predictor', 'nominal_trajectory', 'safety_filter',
@@ -192,7 +192,7 @@ def test_killed_tracker_stops_the_robot_a_restarted_one_resumes_and_lost_joint_s
                                         for t, m in run.commands[-50:]), 10.0), 'did not resume'
     moving = time.monotonic()
     probe.spin_for(0.5)
-    lost = time.monotonic()
+    lost, lost_wall = time.monotonic(), time.time()
     assert processes.stop('robot_driver_sim', signal.SIGKILL) == -signal.SIGKILL
     probe.spin_for(1.2)
     end = time.monotonic()
@@ -209,8 +209,10 @@ def test_killed_tracker_stops_the_robot_a_restarted_one_resumes_and_lost_joint_s
     assert distances.size > 300 and distances.min() > 0.0
 
     # Lost joint states: the commands brake to rest and hold.
-    last_state = max(t for t, _ in run.states)
-    assert last_state < lost + 0.1
+    # By the states' own stamps (the node clock is wall time): the probe may still be
+    # working off a backlog after the kill on a loaded machine.
+    last_state = max(stamp_s(m) for _, m in run.states)
+    assert last_state < lost_wall + 0.1
     driver_stop_s, _ = assert_brakes_and_holds(received, q, v, lost, end)
     stale = stale_reports(run.filter_reports(), lost + driver_stop_s, end)
     assert len(stale) > 3

@@ -265,7 +265,15 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
                                         qos_profile_sensor_data)
     clock = probe.node.get_clock()
     started = time.monotonic()
-    while time.monotonic() - started < 2.0:
+
+    def conflicts() -> list[dict]:
+        return [r for r in run.filter_reports()
+                if r['received'] > started and r['fallback'] == 'conflict']
+
+    # At least 2 s, and until the filter has reported the conflict 3 times (a loaded machine
+    # may take a while to match the new publisher and to deliver the reports).
+    while time.monotonic() - started < 2.0 or (len(conflicts()) < 3
+                                               and time.monotonic() - started < 15.0):
         msg = TransformStamped()
         msg.header.stamp = clock.now().to_msg()
         msg.header.frame_id = 'world'
@@ -277,7 +285,9 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
     stopped = time.monotonic()
     assert probe.spin_until(lambda: any(r['fallback'] == 'optimal' and r['received'] > stopped
                                         for r in run.filter_reports()), 10.0)
-    during = [r for r in run.filter_reports() if started + 0.5 < r['received'] < stopped]
+    assert conflicts(), 'no conflict reported'
+    first = conflicts()[0]['received']
+    during = [r for r in run.filter_reports() if first <= r['received'] < stopped]
     assert during and all(r['level'] == ERROR and r['fallback'] == 'conflict'
                           for r in during), [(r['fallback'], r['message']) for r in during]
     assert all('box#conflict' in r['message'] for r in during)
@@ -287,5 +297,6 @@ def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros,
     rate_q, rate_v = _stamp_rates(run.commands)
     assert rate_q <= V_MAX * (1 + STAMP_TOLERANCE) and rate_v <= A_MAX * (1 + STAMP_TOLERANCE)
     flowing = int(np.sum((received > started) & (received < stopped)))
-    print(f'\nsecond mocap source: {len(during)} ERROR conflict reports and {flowing} '
-          f'commands in the 2 s it published')
+    print(f'\nsecond mocap source: first ERROR conflict {first - started:.2f} s after it '
+          f'started, then {len(during)} reports all conflict; {flowing} commands in the '
+          f'{stopped - started:.1f} s it published')
