@@ -65,6 +65,11 @@ _EXPORTS: dict[str, str] = {
     'LineTaskConfig': 'nominal_task',
     'FLANGE_DOWN': 'nominal_task',
     'solve_pose': 'inverse_kinematics',
+    # the ISO/TS 15066 baseline: speed and separation monitoring
+    'SeparationMonitorConfig': 'separation_monitor',
+    'protective_separation': 'separation_monitor',
+    'pair_separations': 'separation_monitor',
+    'speed_scale': 'separation_monitor',
     # simulated robots
     'DelayLineRobot': 'simulated_robot',
     'DynamicRobot': 'simulated_robot',
@@ -86,8 +91,9 @@ __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_pat
            'Decision', 'ObstacleTracker', 'ObstacleTrackerConfig', 'ObstacleStates',
            'DelayPredictor', 'DelayPredictorConfig', 'SavitzkyGolayDifferentiator',
            'KinematicEstimate', 'LineTask', 'LineTaskConfig', 'FLANGE_DOWN', 'solve_pose',
-           'DelayLineRobot', 'DynamicRobot', 'CbfSafetyError', 'ConfigError', 'BadInputError',
-           'ModelLoadError']
+           'SeparationMonitorConfig', 'protective_separation', 'pair_separations',
+           'speed_scale', 'DelayLineRobot', 'DynamicRobot', 'CbfSafetyError', 'ConfigError',
+           'BadInputError', 'ModelLoadError']
 
 
 def __getattr__(name: str) -> Any:
@@ -126,5 +132,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
                                                SafetyFilterSettings)
     from cbf_safety.core.savitzky_golay import KinematicEstimate, SavitzkyGolayDifferentiator
+    from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
+                                                    protective_separation, speed_scale)
     from cbf_safety.core.simulated_robot import DelayLineRobot, DynamicRobot
     from cbf_safety.core.supervisor import CycleSupervisor, Decision, SupervisorConfig
