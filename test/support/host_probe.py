@@ -10,14 +10,13 @@ into (time, message) lists as :class:`support.node_harness.RosProbe` records the
 
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 if __name__ == '__main__':
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path[:0] = [str(Path(__file__).resolve().parents[k]) for k in (2, 1)]
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
@@ -60,23 +59,14 @@ class ProbeFile:
 
 def main(argv: list[str]) -> int:
     """Record until SIGINT/SIGTERM; see the module's docstring."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from cbf_safety.ros.spinning import udp_transport
+    from support.standalone import run_node
 
     out, specs = Path(argv[0]), argv[1:]
-    stop = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    with udp_transport():
-        rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node('host_probe')
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    with open(out, 'w', encoding='ascii') as file:
-        def writer(topic: str) -> Any:
+
+    def setup(node: Any) -> Any:
+        file = open(out, 'w', encoding='ascii')
+
+        def writer(topic: str) -> Callable[[bytes], None]:
             def write(data: bytes) -> None:
                 file.write(f'{time.monotonic():.6f} {topic} {data.hex()}\n')
                 file.flush()
@@ -86,15 +76,8 @@ def main(argv: list[str]) -> int:
             name, _, mode = kind.partition('@')
             qos = qos_profile_sensor_data if mode == 'best_effort' else DEEP
             node.create_subscription(_message_class(name), topic, writer(topic), qos, raw=True)
-        try:
-            while not stop and rclpy.ok():
-                executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:
-            pass
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+        return file
+    return run_node('host_probe', setup)
 
 
 if __name__ == '__main__':

@@ -11,12 +11,12 @@ Ends on SIGINT or SIGTERM.
 
 from __future__ import annotations
 
-import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 if __name__ == '__main__':
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path[:0] = [str(Path(__file__).resolve().parents[k]) for k in (2, 1)]
 
 UNSKEWED = 'unskewed/obstacle/state'
 """Where the tracker's estimates arrive (its ``obstacle/state``, remapped)."""
@@ -24,22 +24,13 @@ UNSKEWED = 'unskewed/obstacle/state'
 
 def main(argv: list[str]) -> int:
     """Relay with the skew of the file; see the module's docstring."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
     from cbf_safety.ros import interface
     from cbf_safety.ros.conversions import ns_to_stamp
-    from cbf_safety.ros.spinning import udp_transport
+    from support.standalone import run_node
 
     skew_file = Path(argv[0])
-    stop = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    with udp_transport():
-        rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node('skew_relay')
     skew_ns = [0]
 
     def read_skew() -> None:
@@ -48,28 +39,20 @@ def main(argv: list[str]) -> int:
         except (OSError, ValueError):
             skew_ns[0] = 0
 
-    publisher = node.create_publisher(MultiDOFJointTrajectory, interface.OBSTACLE_STATE,
-                                      interface.STATE_QOS)
+    def setup(node: Any) -> None:
+        publisher = node.create_publisher(MultiDOFJointTrajectory, interface.OBSTACLE_STATE,
+                                          interface.STATE_QOS)
 
-    def relay(msg: MultiDOFJointTrajectory) -> None:
-        stamp = msg.header.stamp
-        msg.header.stamp = ns_to_stamp(stamp.sec * 1_000_000_000 + stamp.nanosec + skew_ns[0])
-        publisher.publish(msg)
+        def relay(msg: MultiDOFJointTrajectory) -> None:
+            stamp = msg.header.stamp
+            msg.header.stamp = ns_to_stamp(stamp.sec * 1_000_000_000 + stamp.nanosec
+                                           + skew_ns[0])
+            publisher.publish(msg)
 
-    node.create_subscription(MultiDOFJointTrajectory, UNSKEWED, relay, interface.STATE_QOS)
-    node.create_timer(0.05, read_skew)
-    read_skew()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except ExternalShutdownException:
-        pass
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
-    return 0
+        node.create_subscription(MultiDOFJointTrajectory, UNSKEWED, relay, interface.STATE_QOS)
+        node.create_timer(0.05, read_skew)
+        read_skew()
+    return run_node('skew_relay', setup)
 
 
 if __name__ == '__main__':
