@@ -68,20 +68,33 @@ class Recording:
         return diagnostics_of(self.diagnostics, 'safety_filter')
 
 
-def start_pipeline(processes: NodeProcesses, probe: RosProbe) -> Recording:
-    """Start tracker, predictor, nominal task, filter and simulated robot; wait until up."""
+LAYOUTS = ('separate', 'pipeline')
+"""Five processes, or the ``pipeline`` executable (the same five nodes in one process)."""
+
+
+def start_pipeline(processes: NodeProcesses, probe: RosProbe, layout: str = 'separate',
+                   filter_overrides: tuple[str, ...] = ()) -> Recording:
+    """Start tracker, predictor, nominal task, filter and simulated robot; wait until up.
+
+    ``filter_overrides`` are the filter's ``name:=value`` overrides (separate layout only).
+    """
     recording = Recording(probe)
+    if layout == 'pipeline':
+        assert not filter_overrides
+        processes.start('pipeline')
+    else:
+        for node in PIPELINE:
+            processes.start(node, *(filter_overrides if node == 'safety_filter' else ()))
     for node in PIPELINE:
-        processes.start(node)
-    for node in PIPELINE:
-        probe.parameters(node, timeout=30.0)
+        probe.parameters(node, timeout=30.0)  # every node is up, in either layout
     return recording
 
 
 # ----------------------------------------------------------------------- 1. data stop
 
 
-def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path):
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path, layout):
     """A 2.5 s pause of the mocap stream: stop within limits, hold, WARN stale, resume.
 
     The bag is walk_around 5-7 s (the box comes within 0.14 m of the line) and 9.5-11.8 s
@@ -97,7 +110,7 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path)
     """
     processes, probe = ros
     bag = write_pieces(tmp_path / 'gap', [(5.0, 7.0), (9.5, 11.8)], hold=(11.2, 11.8, 3.0))
-    run = start_pipeline(processes, probe)
+    run = start_pipeline(processes, probe, layout)
     player = processes.start('bag_player', f'bag:={bag}')
     assert probe.spin_until(lambda: player.poll() is not None, 60.0), processes.log('bag_player')
     probe.spin_for(0.3)
@@ -117,8 +130,10 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path)
         assert report['level'] == WARN and report['fallback'] == 'stale', report
         assert report['message'].startswith('stale: obstacle estimate'), report
         assert report['message'].endswith(' s old'), report
+    # Before the gap the filter ran its QP (a report's fallback is its window's worst
+    # status, which near the box may be 'relaxed'; its optimal cycles are counted).
     earlier = [r for r in run.filter_reports() if lost - 1.0 < r['received'] < lost]
-    assert any(r['level'] == OK and r['fallback'] == 'optimal' for r in earlier)
+    assert any(int(r['optimal_cycles']) > 0 for r in earlier), earlier
 
     # Fresh data: optimal again, the robot moves within 0.5 s, its speed ramps up.
     later = [r for r in run.filter_reports() if back < r['received'] < back + 1.0]
@@ -143,8 +158,9 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path)
 
     distances = clearances(run.states, run.mocap)
     assert distances.size > 300 and distances.min() > 0.0
-    print(f'\ndata gap: stop {stop_s:.3f} s after the last sample, max |qdd| {qdd_max:.3f} '
-          f'rad/s², {len(stale)} stale reports, moving {resumed_s:.3f} s after fresh data, '
+    print(f'\ndata gap ({layout}): stop {stop_s:.3f} s after the last sample, '
+          f'max |qdd| {qdd_max:.3f} rad/s², {len(stale)} stale reports, '
+          f'moving {resumed_s:.3f} s after fresh data, '
           f'flange {ramp:.3f} m in the first 0.5 s and {cruise:.3f} m in the best second '
           f'after the first, min clearance {distances.min():.3f} m')
 

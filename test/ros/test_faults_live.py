@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import TransformStamped
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -30,7 +31,7 @@ from cbf_safety.experiment.parameters import (experiment_config, filter_config,
 from support.fault_helpers import (OBSTACLE_TOPIC, STAMP_TOLERANCE, clearances, command_arrays,
                                    write_pieces)
 from support.node_harness import CONFIG, NodeProcesses, RosProbe
-from test_faults import PIPELINE, Recording
+from test_faults import LAYOUTS, Recording, start_pipeline
 
 _FILE = load_parameter_file(CONFIG)
 SF = _FILE['safety_filter']
@@ -41,15 +42,11 @@ PERIOD = 1.0 / float(SF['rate'])
 ERROR = 2
 
 
-def _start(processes: NodeProcesses, probe: RosProbe, **filter_overrides: str) -> Recording:
-    """The pipeline, the filter with node-scoped overrides."""
-    overrides = tuple(f'{k}:={v}' for k, v in filter_overrides.items())
-    recording = Recording(probe)
-    for node in PIPELINE:
-        processes.start(node, *(overrides if node == 'safety_filter' else ()))
-    for node in PIPELINE:
-        probe.parameters(node, timeout=30.0)
-    return recording
+def _start(processes: NodeProcesses, probe: RosProbe, layout: str = 'separate',
+           **filter_overrides: str) -> Recording:
+    """The pipeline in ``layout``, the filter with node-scoped overrides (separate only)."""
+    return start_pipeline(processes, probe, layout,
+                          tuple(f'{k}:={v}' for k, v in filter_overrides.items()))
 
 
 def _play(processes: NodeProcesses, probe: RosProbe, bag: Path, timeout: float = 60.0) -> None:
@@ -119,7 +116,8 @@ def test_the_node_is_the_supervisor_its_input_log_replays_to_the_same_commands(r
           f'stamp velocity {rate_q:.3f} rad/s, acceleration {rate_v:.3f} rad/s²')
 
 
-def test_a_lunge_faster_than_max_speed_is_kept_clear_of_live(ros, tmp_path):
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_a_lunge_faster_than_max_speed_is_kept_clear_of_live(ros, tmp_path, layout):
     """A hand lunging at 5 m/s at the flange (max_speed 3 m/s): no contact over DDS."""
     processes, probe = ros
     bag = tmp_path / 'lunge'
@@ -128,7 +126,7 @@ def test_a_lunge_faster_than_max_speed_is_kept_clear_of_live(ros, tmp_path):
         writer.add_topic(OBSTACLE_TOPIC, 'geometry_msgs/msg/TransformStamped')
         for stamp, log, p in zip(stamps, logs, positions):
             writer.write_transform(OBSTACLE_TOPIC, round(log * 1e9), round(stamp * 1e9), p)
-    run = _start(processes, probe)
+    run = _start(processes, probe, layout)
     _play(processes, probe, bag)
     probe.spin_for(0.3)
     distances = clearances(run.states, run.mocap)
@@ -140,11 +138,12 @@ def test_a_lunge_faster_than_max_speed_is_kept_clear_of_live(ros, tmp_path):
           f'statuses {sorted(statuses)}')
 
 
-def test_a_second_command_publisher_stops_the_robot_with_an_error(ros, tmp_path):
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_a_second_command_publisher_stops_the_robot_with_an_error(ros, tmp_path, layout):
     """Another node publishes on /joint_command: within 0.5 s the filter reports ERROR
     'conflict', brakes to rest and holds; once it is gone the task resumes."""
     processes, probe = ros
-    run = _start(processes, probe)
+    run = _start(processes, probe, layout)
     processes.start('bag_player', f'bag:={write_pieces(tmp_path / "far", [(9.5, 30.0)])}')
 
     def moving() -> bool:
@@ -251,13 +250,14 @@ def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
           f'distance to the measured robot {worst:.2f} of its bound')
 
 
-def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros, tmp_path):
+@pytest.mark.parametrize('layout', LAYOUTS)
+def test_a_second_mocap_source_is_a_conflict_the_filter_reports_as_an_error(ros, tmp_path, layout):
     """A second node publishes another box position on the mocap topic while the bag plays:
     the tracker reports a conflict, and the filter's /diagnostics say ERROR 'conflict'
     naming ``box#conflict`` while it lasts, keeping clear of both (commands keep flowing,
     within the limits); when it stops, the filter is back to OK."""
     processes, probe = ros
-    run = _start(processes, probe)
+    run = _start(processes, probe, layout)
     processes.start('bag_player', f'bag:={write_pieces(tmp_path / "far", [(9.5, 30.0)])}')
     assert probe.spin_until(lambda: any(r['fallback'] == 'optimal'
                                         for r in run.filter_reports()), 30.0)
