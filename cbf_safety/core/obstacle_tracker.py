@@ -82,6 +82,7 @@ reveals it.
 from __future__ import annotations
 
 from collections import Counter
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -238,11 +239,13 @@ class ObstacleTracker:
         """
         obstacle = self._obstacle(name)
         self.reported = False
-        reason = self._check(obstacle, stamp_s, position, now_s)
+        # One copy, owned by the tracker from here on (its track and candidates keep it).
+        p = np.array(position, dtype=float)
+        reason = self._check(obstacle, stamp_s, p, now_s)
         if reason is None:
-            self._accept(obstacle, float(stamp_s), np.asarray(position, dtype=float))
+            self._accept(obstacle, float(stamp_s), p)
         elif reason == 'jump':
-            reason = self._candidate(obstacle, float(stamp_s), np.asarray(position, dtype=float))
+            reason = self._candidate(obstacle, float(stamp_s), p)
         if reason is None:
             self.accepted += 1
             self.reported = True
@@ -263,17 +266,19 @@ class ObstacleTracker:
         obstacle.publishers = int(count)
 
     def _obstacle(self, name: str) -> _Obstacle:
-        if name not in self._obstacles:
+        obstacle = self._obstacles.get(name)
+        if obstacle is None:
             raise ConfigError(f'unknown obstacle {name!r}; tracked: {", ".join(self.names)}')
-        return self._obstacles[name]
+        return obstacle
 
-    def _check(self, obstacle: _Obstacle, stamp_s: float, position: ArrayLike,
+    def _check(self, obstacle: _Obstacle, stamp_s: float, p: np.ndarray,
                now_s: float | None) -> str | None:
+        """Why the sample ``p`` (a float array) is refused or a candidate; None: on the track."""
         cfg = self.config
-        p = np.asarray(position, dtype=float)
         if p.shape != (3,) or not np.isfinite(p).all() or not np.isfinite(stamp_s):
             return 'non_finite'
-        if float(np.linalg.norm(p)) > cfg.workspace_radius_m:
+        # |p| as np.linalg.norm computes it for a vector (sqrt of p·p), without its overhead.
+        if math.sqrt(p.dot(p)) > cfg.workspace_radius_m:
             return 'out_of_workspace'
         if now_s is not None and stamp_s > now_s + cfg.max_future_s:
             return 'stamp_in_future'
@@ -285,10 +290,11 @@ class ObstacleTracker:
         # is on it (its allowance is large) and refused below as not increasing.
         if elapsed <= cfg.stale_timeout_s:
             allowed = cfg.max_speed * abs(elapsed) + GATE_MARGIN_M
-            if float(np.linalg.norm(p - last[1])) > allowed:
+            step = p - last[1]
+            if math.sqrt(step.dot(step)) > allowed:
                 stamp, q, v, _ = self._kinematics(obstacle)
-                predicted = q + v * (stamp_s - stamp)
-                if not float(np.linalg.norm(p - predicted)) <= allowed:
+                off = p - (q + v * (stamp_s - stamp))
+                if not math.sqrt(off.dot(off)) <= allowed:
                     return 'jump'
         if elapsed <= 0.0:
             return 'stamp_not_increasing'
@@ -297,12 +303,15 @@ class ObstacleTracker:
         return None
 
     def _accept(self, obstacle: _Obstacle, stamp_s: float, position: np.ndarray) -> None:
-        last = obstacle.last
-        if last is not None and stamp_s - last[0] > self.config.stale_timeout_s:
+        """Put a checked sample on the track; ``position`` is a (3,) float array it keeps."""
+        track = obstacle.track
+        if track and stamp_s - track[-1][0] > self.config.stale_timeout_s:
             self._restart(obstacle)  # an old window would mix in a stale position
-        obstacle.estimate = obstacle.filter.update(stamp_s, position)
-        obstacle.track.append((stamp_s, position.copy()))
-        del obstacle.track[:-max(int(self.config.confirm_samples), 2)]
+        # Checked by _check (finite, (3,), stamp after the track's): no second validation.
+        obstacle.estimate = obstacle.filter.update_unchecked(stamp_s, position)
+        track.append((stamp_s, position))
+        if len(track) > 2:
+            del track[:-max(int(self.config.confirm_samples), 2)]
         obstacle.track_samples += 1
         obstacle.accepted += 1
         for candidate in obstacle.candidates:
@@ -321,7 +330,7 @@ class ObstacleTracker:
         """Take a sample the gate refused; None when it completes a re-acquisition."""
         cfg = self.config
         k = int(cfg.reacquire_samples)
-        sample = _Sample(stamp_s, position.copy(), obstacle.accepted)
+        sample = _Sample(stamp_s, position, obstacle.accepted)
         self.reported = True
         stream = obstacle.stream
         if stream and stamp_s - stream[-1].stamp_s <= cfg.stale_timeout_s:
@@ -451,7 +460,8 @@ class ObstacleTracker:
                     else CONFIRMED
                 points.append((point_name(name, CONFLICT if several else status),
                                stamp, p, v, a))
-            pending = [c for c in obstacle.candidates if not c.dismissed]
+            pending = [c for c in obstacle.candidates if not c.dismissed] \
+                if obstacle.candidates else None
             if pending and not now_s - pending[-1].stamp_s > stale:
                 points.append((point_name(name, CONFLICT if several else UNCONFIRMED),
                                pending[-1].stamp_s, pending[-1].position, zero, zero))
@@ -466,6 +476,11 @@ class ObstacleTracker:
         if not points:
             empty = np.zeros((0, 3))
             return ObstacleStates(float(now_s), [], empty, empty.copy(), empty.copy())
+        if len(points) == 1:  # the usual report: the one point is the newest (horizon 0)
+            name, stamp, p, v, a = points[0]
+            velocities = np.array([v], dtype=float)
+            return ObstacleStates(float(stamp), [name], np.array([p], dtype=float)
+                                  + velocities * 0.0, velocities, np.array([a], dtype=float))
         stamp = max(point[1] for point in points)
         horizons = np.clip([stamp - point[1] for point in points], 0.0, stale)
         velocities = np.array([point[3] for point in points], dtype=float)

@@ -104,6 +104,10 @@ class SavitzkyGolayDifferentiator:
         self._head = 0
         self._count = 0
         self._last_stamp = -math.inf
+        self._even_limit = self._tolerance * self._period
+        # Samples since the last interval off the nominal period (the newest sample counts
+        # 0): the window of n samples is evenly spaced when this is at least n - 1.
+        self._even_run = 0
 
     @property
     def ready(self) -> bool:
@@ -135,6 +139,7 @@ class SavitzkyGolayDifferentiator:
         self._head = 0
         self._count = 0
         self._last_stamp = -math.inf
+        self._even_run = 0
 
     def update(self, stamp_s: float, sample: ArrayLike) -> KinematicEstimate:
         """Add one sample and return the estimate at its stamp.
@@ -163,28 +168,39 @@ class SavitzkyGolayDifferentiator:
         if not np.isfinite(x).all():
             raise ValueError(f'sample has a non-finite entry: {x}')
 
+        return self.update_unchecked(stamp, x)
+
+    def update_unchecked(self, stamp_s: float, sample: np.ndarray) -> KinematicEstimate:
+        """:meth:`update` for a caller that has validated the sample itself.
+
+        Args:
+            stamp_s: Stamp of the sample [s], finite and strictly after the previous one.
+            sample: Measured position, a finite float array of shape ``(dim,)`` [m or rad].
+
+        Returns:
+            The estimate at ``stamp_s``, as :meth:`update` gives it (read-only arrays).
+        """
         w = self._window
         i = self._head
-        self._stamps[i] = self._stamps[i + w] = stamp
-        self._samples[i] = self._samples[i + w] = x
-        self._head = (i + 1) % w
-        self._count = min(self._count + 1, w)
-        self._last_stamp = stamp
-
-        n = self._count
-        end = i + w + 1  # one past the newest copy
-        stamps = self._stamps[end - n:end]
-        samples = self._samples[end - n:end]
-        if n < 2 or self._evenly_spaced(stamps):
-            out = self._coeffs[n] @ samples
+        # The window is evenly spaced while every interval in it is within the tolerance of
+        # the period: tracked per sample instead of re-checking the window's intervals.
+        if abs((stamp_s - self._last_stamp) - self._period) <= self._even_limit:
+            self._even_run += 1
         else:
-            out = self._fit_uneven(stamps, samples)
-        out.setflags(write=False)
-        return KinematicEstimate(stamp, out[0], out[1], out[2])
+            self._even_run = 0
+        self._stamps[i] = self._stamps[i + w] = stamp_s
+        self._samples[i] = self._samples[i + w] = sample
+        self._head = (i + 1) % w
+        n = self._count = min(self._count + 1, w)
+        self._last_stamp = stamp_s
 
-    def _evenly_spaced(self, stamps: np.ndarray) -> bool:
-        deviation = np.abs(np.diff(stamps) - self._period)
-        return bool(np.all(deviation <= self._tolerance * self._period))
+        end = i + w + 1  # one past the newest copy
+        if n < 2 or self._even_run >= n - 1:
+            out = self._coeffs[n] @ self._samples[end - n:end]
+        else:
+            out = self._fit_uneven(self._stamps[end - n:end], self._samples[end - n:end])
+        out.setflags(write=False)
+        return KinematicEstimate(stamp_s, out[0], out[1], out[2])
 
     def _fit_uneven(self, stamps: np.ndarray, samples: np.ndarray) -> np.ndarray:
         """Least-squares polynomial on the actual stamps, differentiated at the newest one."""
