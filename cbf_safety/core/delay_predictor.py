@@ -66,6 +66,16 @@ class DelayPredictorConfig:
                               f'got {self.max_horizon_s!r}')
 
 
+def _finite(x: np.ndarray) -> bool:
+    """Tell whether every entry of a float array is finite (x·(x − x) is NaN otherwise).
+
+    Exact for any finite magnitude (the products are zeros), and a third of the cost of
+    ``np.isfinite(x).all()`` on a few numbers.
+    """
+    flat = x.reshape(-1)
+    return math.isfinite(flat.dot(flat - flat))
+
+
 #: Longest obstacle extrapolation beyond the delay, s: the default obstacle timeout of the
 #: safety filter (older predictions stop the robot anyway).
 EXTRA_HORIZON_S = 0.25
@@ -113,8 +123,8 @@ class DelayPredictor:
         # Written twice (at i and i + capacity): the history is one contiguous, chronological
         # slice ending at head + capacity, so lookups need neither copies nor np.roll.
         self._stamps = np.zeros(2 * self._capacity)
-        self._q = np.zeros((2 * self._capacity, self._n))
-        self._v = np.zeros((2 * self._capacity, self._n))
+        # q and v side by side in one row, so one interpolation serves both.
+        self._qv = np.zeros((2 * self._capacity, 2 * self._n))
         self._head = 0
         self._count = 0
         self._last_stamp = -math.inf
@@ -156,8 +166,10 @@ class DelayPredictor:
         c = self._capacity
         i = self._head
         self._stamps[i] = self._stamps[i + c] = stamp
-        self._q[i] = self._q[i + c] = q
-        self._v[i] = self._v[i + c] = v
+        row = self._qv[i]
+        row[:self._n] = q
+        row[self._n:] = v
+        self._qv[i + c] = row
         self._head = (i + 1) % c
         self._count = min(self._count + 1, c)
         self._last_stamp = stamp
@@ -181,18 +193,17 @@ class DelayPredictor:
         Raises:
             ValueError: On a wrong shape or a non-finite value.
         """
-        q = self._vector(q_meas, 'q_meas').copy()
-        v = self._vector(v_meas, 'v_meas').copy()
+        q = self._vector(q_meas, 'q_meas')
+        v = self._vector(v_meas, 'v_meas')
         stamp = float(stamp_s)
         if not math.isfinite(stamp):
             raise ValueError(f'measurement stamp must be finite, got {stamp_s!r}')
         if self._count == 0 or self._config.delay_s == 0.0:
-            return q, v
-        q_now, v_now = self._command_at(stamp)
-        q_then, v_then = self._command_at(stamp - self._config.delay_s)
-        q += q_now - q_then
-        v += v_now - v_then
-        return q, v
+            return q.copy(), v.copy()
+        # [q | v] of the measurement plus the in-flight motion, both rows in one array.
+        qv = np.concatenate((q, v))
+        qv += self._command_at(stamp) - self._command_at(stamp - self._config.delay_s)
+        return qv[:self._n], qv[self._n:]
 
     def predict_obstacle(self, stamp_s: float, position: ArrayLike, velocity: ArrayLike,
                          acceleration: ArrayLike,
@@ -216,40 +227,40 @@ class DelayPredictor:
         Raises:
             ValueError: On mismatched shapes or non-finite values.
         """
-        p = np.array(position, dtype=float)
-        v = np.array(velocity, dtype=float)
-        a = np.array(acceleration, dtype=float)
+        p = np.asarray(position, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        a = np.asarray(acceleration, dtype=float)
         if not (p.shape == v.shape == a.shape):
             raise ValueError(f'position, velocity and acceleration shapes differ: '
                              f'{p.shape}, {v.shape}, {a.shape}')
-        if not (np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(a).all()
+        if not (_finite(p) and _finite(v) and _finite(a)
                 and math.isfinite(stamp_s) and math.isfinite(target_stamp_s)):
             raise ValueError('obstacle estimate or stamps have a non-finite value')
         h = min(max(float(target_stamp_s) - float(stamp_s), 0.0), self._config.max_horizon_s)
         if self._config.use_acceleration:
-            return p + v * h + 0.5 * a * h * h, v + a * h, a
-        return p + v * h, v, np.zeros_like(a)
+            return p + v * h + 0.5 * a * h * h, v + a * h, a.copy()
+        return p + v * h, v.copy(), np.zeros_like(a)
 
     def _vector(self, value: ArrayLike, name: str) -> np.ndarray:
         x = np.asarray(value, dtype=float)
         if x.shape != (self._n,):
             raise ValueError(f'{name} must have shape ({self._n},), got {x.shape}')
-        if not np.isfinite(x).all():
+        if not _finite(x):
             raise ValueError(f'{name} has a non-finite entry: {x}')
         return x
 
-    def _command_at(self, stamp: float) -> tuple[np.ndarray, np.ndarray]:
-        """Linearly interpolated command at ``stamp``, held at the ends of the history."""
+    def _command_at(self, stamp: float) -> np.ndarray:
+        """Linearly interpolated command [q | v] at ``stamp``, held at the history's ends."""
         end = self._head + self._capacity
         start = end - self._count
         stamps = self._stamps[start:end]
-        k = int(np.searchsorted(stamps, stamp, side='right'))
+        k = int(stamps.searchsorted(stamp, side='right'))
+        qv = self._qv
         if k == 0:
-            return self._q[start], self._v[start]
+            return qv[start]
         if k == self._count:
-            return self._q[end - 1], self._v[end - 1]
+            return qv[end - 1]
         t0, t1 = stamps[k - 1], stamps[k]
         w = (stamp - t0) / (t1 - t0)
         i = start + k - 1
-        return (self._q[i] + w * (self._q[i + 1] - self._q[i]),
-                self._v[i] + w * (self._v[i + 1] - self._v[i]))
+        return qv[i] + w * (qv[i + 1] - qv[i])
