@@ -27,11 +27,21 @@ from cbf_safety.core.errors import ConfigError
 _STAMP_TOLERANCE_S = 1e-9  # float rounding of t − τ must not hide a command due exactly then
 
 
-def _vector(value: ArrayLike, n: int, name: str) -> np.ndarray:
-    x = np.array(value, dtype=float)
+def _finite(x: np.ndarray) -> bool:
+    """Tell whether every entry of a float array is finite (x·(x − x) is NaN otherwise).
+
+    Exact for any finite magnitude (the products are zeros), and a third of the cost of
+    ``np.isfinite(x).all()`` on a few numbers.
+    """
+    flat = x.reshape(-1)
+    return math.isfinite(flat.dot(flat - flat))
+
+
+def _vector(value: ArrayLike, n: int, name: str, copy: bool = True) -> np.ndarray:
+    x = np.array(value, dtype=float) if copy else np.asarray(value, dtype=float)
     if x.shape != (n,):
         raise ValueError(f'{name} must have shape ({n},), got {x.shape}')
-    if not np.isfinite(x).all():
+    if not _finite(x):
         raise ValueError(f'{name} has a non-finite entry: {x}')
     return x
 
@@ -78,8 +88,10 @@ class DelayLineRobot:
         self._n = q_init.size
         self._capacity = int(math.ceil(self._delay * max_rate_hz)) + 2
         self._stamps = np.zeros(2 * self._capacity)
-        self._q = np.zeros((2 * self._capacity, self._n))
-        self._v = np.zeros((2 * self._capacity, self._n))
+        # q and v side by side in one row (one copy per state query), as views _q and _v.
+        self._qv = np.zeros((2 * self._capacity, 2 * self._n))
+        self._q = self._qv[:, :self._n]
+        self._v = self._qv[:, self._n:]
         self._head = 0
         self._count = 0
         self._total = 0
@@ -112,9 +124,9 @@ class DelayLineRobot:
         if not math.isfinite(stamp) or stamp <= self._last_stamp:
             raise ValueError(f'command stamp {stamp_s!r} s must be finite and after the '
                              f'previous one {self._last_stamp!r} s')
-        q = _vector(q_cmd, self._n, 'q_cmd')
+        q = _vector(q_cmd, self._n, 'q_cmd', copy=False)  # copied into the history below
         if v_cmd is not None:
-            v = _vector(v_cmd, self._n, 'v_cmd')
+            v = _vector(v_cmd, self._n, 'v_cmd', copy=False)
         elif self._count:
             newest = (self._head - 1) % self._capacity
             v = (q - self._q[newest]) / (stamp - self._stamps[newest])
@@ -122,8 +134,10 @@ class DelayLineRobot:
             v = np.zeros(self._n)
         c, i = self._capacity, self._head
         self._stamps[i] = self._stamps[i + c] = stamp
-        self._q[i] = self._q[i + c] = q
-        self._v[i] = self._v[i + c] = v
+        row = self._qv[i]
+        row[:self._n] = q
+        row[self._n:] = v
+        self._qv[i + c] = row
         self._head = (i + 1) % c
         self._count = min(self._count + 1, c)
         self._total += 1
@@ -147,14 +161,15 @@ class DelayLineRobot:
         effective += max(_STAMP_TOLERANCE_S, 8.0 * math.ulp(effective))
         end = self._head + self._capacity
         start = end - self._count
-        k = int(np.searchsorted(self._stamps[start:end], effective, side='right'))
+        k = int(self._stamps[start:end].searchsorted(effective, side='right'))
         if k == 0:
             if self._total > self._count:
                 raise ValueError(f'the command in effect at {stamp_s} s is no longer held: '
                                  f'commands came faster than max_rate_hz')
             return self._q0.copy(), np.zeros(self._n)
         i = start + k - 1
-        q, v = self._q[i].copy(), self._v[i].copy()
+        qv = self._qv[i].copy()
+        q, v = qv[:self._n], qv[self._n:]
         if k == self._count:  # no newer command: has the stream stopped?
             timeout = self._hold_timeout
             if timeout is None:
