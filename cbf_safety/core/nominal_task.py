@@ -18,6 +18,7 @@ the robot was stopped for stale data).
 from __future__ import annotations
 
 import functools
+import math
 
 from dataclasses import dataclass, field
 
@@ -124,8 +125,10 @@ class LineTask:
         cfg = self.config
         position = np.asarray(position, dtype=float)
         reference, direction = self.reference()
-        error = float(np.linalg.norm(reference - position))
-        allowed = float(np.clip(2.0 - 2.0 * error / cfg.wait_error_m, 0.0, 1.0))
+        offset = reference - position
+        # Scalars with math, not 0-d numpy calls (norm as np.linalg.norm computes it).
+        error = math.sqrt(offset.dot(offset))
+        allowed = min(max(2.0 - 2.0 * error / cfg.wait_error_m, 0.0), 1.0)
         dt = max(stamp_s - self._last_stamp, 0.0) if self._last_stamp is not None else 0.0
         rate = min(allowed, self.rate + dt / cfg.ramp_time_s)  # slows at once, speeds up gently
         self.rate = rate
@@ -136,19 +139,32 @@ class LineTask:
             along = float((position - reference) @ direction)
             leg_start = self.progress_m - self.progress_m % cfg.length_m
             leg_end = leg_start + cfg.length_m - 1e-9
-            self.progress_m = float(np.clip(self.progress_m + along, leg_start, leg_end))
+            self.progress_m = min(max(self.progress_m + along, leg_start), leg_end)
         self._last_stamp = stamp_s
         reference, direction = self.reference()
-        ref_velocity = rate * cfg.speed * direction
-        linear = (cfg.kp * (reference - position)
-                  + cfg.kd * (ref_velocity - np.asarray(linear_velocity, dtype=float)))
-        rotation_error = pin.log3(self.orientation @ np.asarray(rotation, dtype=float).T)
-        angular = (cfg.kp_rotation * rotation_error
-                   - cfg.kd_rotation * np.asarray(angular_velocity, dtype=float))
-        return np.concatenate([linear, angular])
+        u_des = np.empty(6)
+        linear, angular = u_des[:3], u_des[3:]
+        # p̈_des = kp (p_ref − p) + kd (ṗ_ref − ṗ), with ṗ_ref = rate · speed · direction.
+        np.multiply(cfg.kp, reference - position, out=linear)
+        linear += cfg.kd * (rate * cfg.speed * direction
+                            - np.asarray(linear_velocity, dtype=float))
+        # ω̇_des = kp_rot log3(R_des Rᵀ) − kd_rot ω.
+        rotation_error = pin.log3(self.orientation.dot(np.asarray(rotation, dtype=float).T))
+        np.multiply(cfg.kp_rotation, rotation_error, out=angular)
+        angular -= cfg.kd_rotation * np.asarray(angular_velocity, dtype=float)
+        return u_des
+
+    def line_distances(self, positions: ArrayLike) -> np.ndarray:
+        """Distances (m) of points (c, 3) to the line segment: :meth:`line_distance` per row."""
+        offset = np.asarray(positions, dtype=float).reshape(-1, 3) - self.config.line_start
+        # Row sums of products, not a matrix product: the same rounding as the 3-vector dot.
+        along = np.clip((offset * self._direction).sum(axis=1), 0.0, self.config.length_m)
+        off_line = offset - along[:, None] * self._direction
+        return np.sqrt((off_line * off_line).sum(axis=1))
 
     def line_distance(self, position: ArrayLike) -> float:
         """Distance (m) from a point to the line segment: the deviation from the task."""
         offset = np.asarray(position, dtype=float) - self.config.line_start
-        along = float(np.clip(offset @ self._direction, 0.0, self.config.length_m))
-        return float(np.linalg.norm(offset - along * self._direction))
+        along = min(max(float(offset @ self._direction), 0.0), self.config.length_m)
+        off_line = offset - along * self._direction
+        return math.sqrt(off_line.dot(off_line))
