@@ -155,11 +155,16 @@ class Decision:
     step_s: float = 0.0
 
 
-@dataclass
+@dataclass(slots=True)
 class _Joint:
     stamp_s: float
     q: np.ndarray
     v: np.ndarray
+
+
+#: The velocity of a measured joint state (only positions are measured).
+_NO_VELOCITY = np.zeros(0)
+_NO_VELOCITY.setflags(write=False)
 
 
 def _history_length(safety: ArmSafetyFilter, config: SupervisorConfig) -> int:
@@ -201,6 +206,8 @@ class CycleSupervisor:
         self._sent_q: deque[np.ndarray] = deque(maxlen=self._sent_t.maxlen)
         self._checked_s = -math.inf  # stamp of the measurement last checked against them
         self._carry = self._carrier(config)
+        # The names of self.obstacles by status (unconfirmed, conflicting), for that object.
+        self._classified: tuple[ObstacleStates | None, list[str], list[str]] = (None, [], [])
 
     @staticmethod
     def _carrier(config: SupervisorConfig) -> DelayPredictor:
@@ -235,7 +242,7 @@ class CycleSupervisor:
         """Take the robot's measured joint positions at ``stamp_s``."""
         if self.journal is not None:
             self.journal({'kind': 'measured', 'stamp': float(stamp_s), 'q': _floats(q)})
-        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float), np.zeros(0))
+        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float), _NO_VELOCITY)
 
     def on_obstacles(self, states: ObstacleStates) -> None:
         """Take the obstacle points predicted to ``states.stamp_s``."""
@@ -319,8 +326,7 @@ class CycleSupervisor:
             return self._brake(now_s, dt, 'conflict',
                                f'{self.command_publishers} publishers on the command topic',
                                self._points(obstacles), reanchored)
-        statuses = obstacles.statuses()
-        unconfirmed = [n for n, s in zip(obstacles.names, statuses) if s == UNCONFIRMED]
+        unconfirmed, conflicting = self._by_status(obstacles)
         if unconfirmed:
             return self._brake(now_s, dt, 'uncertain', f'{", ".join(unconfirmed)}: position '
                                'known, motion not confirmed', self._points(obstacles),
@@ -334,7 +340,6 @@ class CycleSupervisor:
         else:
             command = self.filter.step(self.plan.q, self.plan.v, used, self.nominal[1], dt)
         status, reason = command.result.status.value, command.result.reason or ''
-        conflicting = [n for n, s in zip(obstacles.names, statuses) if s == CONFLICT]
         if conflicting:
             detail = f'{status}: {reason}' if reason else status
             reason = (f'{", ".join(conflicting)}: conflicting sources, kept clear of all '
@@ -342,6 +347,16 @@ class CycleSupervisor:
             status = 'conflict'
         self._sent(now_s, command)
         return Decision(now_s, status, reason, command, used, reanchored, dt)
+
+    def _by_status(self, obstacles: ObstacleStates) -> tuple[list[str], list[str]]:
+        """Names of the unconfirmed and of the conflicting points (once per report)."""
+        classified, unconfirmed, conflicting = self._classified
+        if classified is not obstacles:
+            statuses = obstacles.statuses()
+            unconfirmed = [n for n, s in zip(obstacles.names, statuses) if s == UNCONFIRMED]
+            conflicting = [n for n, s in zip(obstacles.names, statuses) if s == CONFLICT]
+            self._classified = (obstacles, unconfirmed, conflicting)
+        return unconfirmed, conflicting
 
     def _brake(self, now_s: float, dt: float, status: str, reason: str,
                obstacles: ObstacleSet, reanchored: bool = False) -> Decision:
@@ -377,34 +392,34 @@ class CycleSupervisor:
         t0, t1 = stamps[k - 1], stamps[k]
         q0, q1 = self._sent_q[k - 1], self._sent_q[k]
         expected = q0 + (q1 - q0) * ((t - t0) / (t1 - t0)) if t1 > t0 else q1
-        return bool(np.any(np.abs(measured.q - expected) > self.config.follow_tolerance_rad))
+        return bool(np.logical_or.reduce(np.abs(measured.q - expected)
+                                         > self.config.follow_tolerance_rad))
 
     def _stale(self, target: float) -> str | None:
         """Why the inputs cannot be trusted at t + τ = ``target``, or None."""
-        timeout, future = self.config.obstacle_timeout_s, self.config.max_future_s
         assert self.plan is not None
-
-        def age(what: str, stamp: float) -> str | None:
-            if target - stamp > timeout:
-                return f'{what} {target - stamp:.3f} s old'
-            if stamp - target > future:
-                return f'{what} stamped {stamp - target:.3f} s in the future'
-            return None
-
-        problem = age('joint state', self.plan.stamp_s)
+        problem = self._age('joint state', self.plan.stamp_s, target)
         if problem:
             return problem
         if self.nominal is None:
             return 'no nominal yet'
-        problem = age('joint target' if self._joint_nominal else 'nominal acceleration',
-                      self.nominal[0])
+        problem = self._age('joint target' if self._joint_nominal else 'nominal acceleration',
+                            self.nominal[0], target)
         if problem:
             return problem
         if self.obstacles is None:
             return 'no obstacle estimate yet'
         if not self.obstacles.names:
             return 'no obstacle tracked'
-        return age('obstacle estimate', self.obstacles.stamp_s)
+        return self._age('obstacle estimate', self.obstacles.stamp_s, target)
+
+    def _age(self, what: str, stamp: float, target: float) -> str | None:
+        """Why an input stamped ``stamp`` is not fresh at ``target``, or None."""
+        if target - stamp > self.config.obstacle_timeout_s:
+            return f'{what} {target - stamp:.3f} s old'
+        if stamp - target > self.config.max_future_s:
+            return f'{what} stamped {stamp - target:.3f} s in the future'
+        return None
 
     def _reanchor(self, now_s: float) -> bool:
         """Restart the chain at the robot's state when it lost touch with it (rule 5)."""
@@ -445,7 +460,7 @@ class CycleSupervisor:
         assert measured is not None
         horizon = max(now_s - measured.stamp_s, 0.0) + self.config.robot_lag_s
         bound = self.filter.max_velocity * horizon + self.config.reanchor_tolerance_rad
-        return bool(np.any(np.abs(q - measured.q) > bound))
+        return bool(np.logical_or.reduce(np.abs(q - measured.q) > bound))
 
     def obstacles_at(self, target: float) -> ObstacleSet:
         """Return the obstacle points the QP keeps clear of at t + τ = ``target``.
