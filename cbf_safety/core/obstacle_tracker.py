@@ -275,7 +275,9 @@ class ObstacleTracker:
                now_s: float | None) -> str | None:
         """Why the sample ``p`` (a float array) is refused or a candidate; None: on the track."""
         cfg = self.config
-        if p.shape != (3,) or not np.isfinite(p).all() or not np.isfinite(stamp_s):
+        # p·(p − p) is NaN unless every entry is finite (exact at any magnitude).
+        if p.shape != (3,) or not math.isfinite(p.dot(p - p)) \
+                or not math.isfinite(stamp_s):
             return 'non_finite'
         # |p| as np.linalg.norm computes it for a vector (sqrt of p·p), without its overhead.
         if math.sqrt(p.dot(p)) > cfg.workspace_radius_m:

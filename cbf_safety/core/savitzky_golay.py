@@ -196,7 +196,7 @@ class SavitzkyGolayDifferentiator:
 
         end = i + w + 1  # one past the newest copy
         if n < 2 or self._even_run >= n - 1:
-            out = self._coeffs[n] @ self._samples[end - n:end]
+            out = self._coeffs[n].dot(self._samples[end - n:end])
         else:
             out = self._fit_uneven(self._stamps[end - n:end], self._samples[end - n:end])
         out.setflags(write=False)
