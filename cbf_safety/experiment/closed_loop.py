@@ -227,13 +227,34 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         control_point_names=[p.name for p in robot.control_points])
     radii = np.array([p.radius for p in robot.control_points]) + fcfg.obstacle_radius
 
+    # The samples in the order they are received, as Python floats (no numpy scalars per
+    # cycle); the cycle times likewise (the same doubles).
+    sample_log_s = log_stamps_s[order].tolist()
+    sample_stamp_s = stamps_s[order].tolist()
+    sample_position = positions[order]
+    samples = len(sample_log_s)
+    gaps = faults.joint_state_gaps
+    publishers = faults.command_publishers
+    told_publishers = None  # the count last told the supervisor
+    use_predictor = config.use_predictor
+    # The report's kinematics at the robot's positions: a measured q is (bit for bit) a
+    # command of τ before, so positions(q) of the commands are kept for a few delays.
+    kept: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    keep = int(np.ceil(delay * max_rate_hz)) + 16
+    points_actual = np.zeros((c, k, 3))
+    (q_cmd_log, v_cmd_log, q_actual_log, v_actual_log, u_des_log, reference_log, status_log,
+     flange_cmd_log, flange_actual_log) = (log.q_cmd, log.v_cmd, log.q_actual, log.v_actual,
+                                           log.u_des, log.reference, log.status, log.flange_cmd,
+                                           log.flange_actual)
+    filtered = (STATUS_CODES['optimal'], STATUS_CODES['relaxed'], STATUS_CODES['stop'])
+
     next_sample = 0
     published = -np.inf  # newest sample stamp the tracker has reported
-    for i, t in enumerate(times):
+    for i, t in enumerate(times.tolist()):
         first = next_sample
-        while next_sample < order.shape[0] and log_stamps_s[order[next_sample]] <= t + 1e-9:
-            j = order[next_sample]
-            tracker.add_sample(obstacle_name, float(stamps_s[j]), positions[j], now_s=t)
+        while next_sample < samples and sample_log_s[next_sample] <= t + 1e-9:
+            tracker.add_sample(obstacle_name, sample_stamp_s[next_sample],
+                               sample_position[next_sample], now_s=t)
             next_sample += 1
         # The tracker node publishes after each sample it takes in (accepted or a candidate),
         # the predictor node predicts it to now + τ: here both at the cycle's t. Without a
@@ -241,7 +262,7 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         report = tracker.report(t) if next_sample > first else None
         if report is not None and report.names and report.stamp_s > published:
             published = report.stamp_s
-            if config.use_predictor:
+            if use_predictor:
                 p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
                                                      report.velocities, report.accelerations,
                                                      t + delay)
@@ -255,36 +276,39 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
             q_now = plant.state(t)[0]
             plant = DelayLineRobot(delay, q_now + np.asarray(offset, dtype=float),
                                    max_rate_hz=max_rate_hz)
-        for start, end, count in faults.command_publishers:
+        count = 1
+        for start, end, many in publishers:
             if start <= t - t0 < end:
-                supervisor.on_command_publishers(count)
+                count = many
                 break
-        else:
-            supervisor.on_command_publishers(1)
+        if count != told_publishers:  # the supervisor keeps the count until told another
+            supervisor.on_command_publishers(count)
+            told_publishers = count
 
         q_meas, v_meas = plant.state(t)
-        if not _inside(faults.joint_state_gaps, t - t0):
+        driver_dead = bool(gaps) and _inside(gaps, t - t0)
+        if not driver_dead:
             supervisor.on_measured(t, q_meas)
-            if config.use_predictor:
+            if use_predictor:
                 q_plan, v_plan = predictor.predict_robot(t, q_meas, v_meas)
             else:
                 q_plan, v_plan = q_meas, v_meas
             plan_stamp = t + lookahead
             supervisor.on_plan(plan_stamp, q_plan, v_plan)
             snap = robot.snapshot_reused(q_plan, v_plan)
-            twist = snap.task_jacobian @ v_plan
+            twist = snap.task_jacobian.dot(v_plan)
             u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],
                                 twist[3:])
             supervisor.on_nominal(plan_stamp, u_des)
-        log.reference[i] = task.reference()[0]
-        log.u_des[i] = u_des
+        reference_log[i] = task.reference()[0]
+        u_des_log[i] = u_des
 
         decision = supervisor.cycle(t)
         assert decision is not None and decision.command is not None
         command = decision.command
-        log.status[i] = STATUS_CODES[decision.status]
+        code = status_log[i] = STATUS_CODES[decision.status]
         log.reanchored += decision.reanchored
-        if decision.status in ('optimal', 'relaxed', 'stop'):
+        if code in filtered:
             log.solve_us[i] = command.result.solve_time_s * 1e6
             log.barrier[i] = command.barrier
             if estimate is not None:
@@ -295,22 +319,28 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
             if decision.obstacles.count:
                 log.obstacle_predicted[i] = decision.obstacles.positions[0]
         log.step_us[i] = command.step_time_s * 1e6
-        predictor.record_command(t, command.q, command.v)
-        if not _inside(faults.joint_state_gaps, t - t0):  # a dead driver hears nothing
-            plant.command(t, command.q, command.v)
-        log.q_cmd[i], log.v_cmd[i], log.q_actual[i] = command.q, command.v, q_meas
-        log.v_actual[i] = v_meas
+        q_cmd = command.q
+        predictor.record_command(t, q_cmd, command.v)
+        if not driver_dead:  # a dead driver hears nothing
+            plant.command(t, q_cmd, command.v)
+        q_cmd_log[i], v_cmd_log[i], q_actual_log[i] = q_cmd, command.v, q_meas
+        v_actual_log[i] = v_meas
 
         # Positions only (no Jacobians) for the report: the command's flange, the measured arm.
-        log.flange_cmd[i] = robot.positions(command.q)[1]
-        points, flange = robot.positions(q_meas)
-        log.flange_actual[i] = flange
-        log.line_deviation[i] = task.line_distance(flange)
-        centre = np.linalg.norm(points - log.obstacle_recorded[i], axis=1)
-        log.distance_actual[i] = centre - radii
+        key = q_cmd.tobytes()
+        kinematics = kept[key] = kept.get(key) or robot.positions(q_cmd)
+        flange_cmd_log[i] = kinematics[1]
+        kinematics = kept.get(q_meas.tobytes()) or robot.positions(q_meas)
+        points_actual[i], flange_actual_log[i] = kinematics
+        if len(kept) > keep:
+            del kept[next(iter(kept))]  # the oldest command's
         if progress is not None and (i % 250 == 0 or i == c - 1):
             progress(i + 1, c)
 
+    # The report's distances, for all cycles at once (the same rounding as per cycle).
+    log.line_deviation[:] = task.line_distances(flange_actual_log)
+    log.distance_actual[:] = np.linalg.norm(
+        points_actual - log.obstacle_recorded[:, None, :], axis=2) - radii
     log.progress_m = task.progress_m
     log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
     log.rejected_samples = dict(tracker.rejected)
