@@ -124,6 +124,8 @@ class KinematicsSnapshot:
         task_jacobian: Task-frame Jacobian [linear; angular], shape (6, n), or None.
         task_jdot_qdot: Task-frame classical acceleration at q_ddot = 0, [linear; angular]
             [m/s^2; rad/s^2], shape (6,), or None.
+        velocities: Velocities ``p_dot = J q_dot`` of the control points [m/s], shape (k, 3),
+            or None (then :meth:`point_velocities` computes them).
     """
 
     q: np.ndarray
@@ -135,6 +137,7 @@ class KinematicsSnapshot:
     task_rotation: np.ndarray | None = None
     task_jacobian: np.ndarray | None = None
     task_jdot_qdot: np.ndarray | None = None
+    velocities: np.ndarray | None = None
 
     def copy(self) -> 'KinematicsSnapshot':
         """Return a snapshot with copies of all arrays (independent of this one)."""
@@ -143,7 +146,18 @@ class KinematicsSnapshot:
         return KinematicsSnapshot(self.q.copy(), self.v.copy(), self.positions.copy(),
                                   self.jacobians.copy(), self.jdot_qdot.copy(),
                                   dup(self.task_position), dup(self.task_rotation),
-                                  dup(self.task_jacobian), dup(self.task_jdot_qdot))
+                                  dup(self.task_jacobian), dup(self.task_jdot_qdot),
+                                  dup(self.velocities))
+
+    def point_velocities(self) -> np.ndarray:
+        """Return the control points' velocities ṗ = J q̇ [m/s], shape (k, 3) (eq. 10).
+
+        :attr:`velocities` when the snapshot holds them (a :class:`RobotModel` fills them
+        in), else computed from :attr:`jacobians` and :attr:`v`.
+        """
+        if self.velocities is not None:
+            return self.velocities
+        return self.jacobians @ self.v
 
 
 def bundled_urdf_path(name: str) -> Path:
@@ -326,10 +340,17 @@ class RobotModel:
         self._aux_data = model.createData()
 
         k = len(self.control_points)
+        # The reused snapshot's arrays, filled in place: the control points' 6-D LWA frame
+        # Jacobians (k, 6, n), whose linear rows are the snapshot's (k, 3, n) Jacobians, and
+        # their velocities J q_dot (k, 6), whose linear part is the points' velocities.
+        self._frame_jacobians = np.zeros((k, 6, self.n))
+        self._frame_velocities = np.zeros((k, 6))
+        self._frame_velocities_flat = self._frame_velocities.reshape(6 * k)
+        self._frame_jacobians_flat = self._frame_jacobians.reshape(6 * k, self.n)
         self._snapshot = KinematicsSnapshot(
             q=np.zeros(self.n), v=np.zeros(self.n),
-            positions=np.zeros((k, 3)), jacobians=np.zeros((k, 3, self.n)),
-            jdot_qdot=np.zeros((k, 3)))
+            positions=np.zeros((k, 3)), jacobians=self._frame_jacobians[:, :3, :],
+            jdot_qdot=np.zeros((k, 3)), velocities=self._frame_velocities[:, :3])
         if self._task_id is not None:
             self._snapshot.task_position = np.zeros(3)
             self._snapshot.task_rotation = np.eye(3)
@@ -337,6 +358,12 @@ class RobotModel:
             self._snapshot.task_jdot_qdot = np.zeros(6)
         self._zero_acc = np.zeros(self.n)
         self._snapshot_key = b''
+        # The control-point frames were appended one after the other: one slice of data.oMf
+        # (one call) holds their placements.
+        ids = self._cp_frame_ids
+        self._cp_frame_range: tuple[int, int] | None = None
+        if ids and ids == list(range(ids[0], ids[0] + len(ids))):
+            self._cp_frame_range = (ids[0], ids[0] + len(ids))
 
     @staticmethod
     def _existing_frame(model: pin.Model, name: str, source: str, urdf_frames: list[str],
@@ -396,10 +423,13 @@ class RobotModel:
     def snapshot_reused(self, q: np.ndarray, v: np.ndarray) -> KinematicsSnapshot:
         """Compute control-point positions, Jacobians and ``J_dot q_dot`` for one cycle.
 
-        One ``forwardKinematics(q, v, 0)``, ``computeJointJacobians`` and
-        ``updateFramePlacements``; then per control point the world-aligned translational
-        Jacobian (eq. 10) and the classical acceleration at q_ddot = 0, which is the drift
-        ``J_dot q_dot`` of eq. (16).
+        One kinematics pass, ``forwardKinematics(q, v, 0)``, ``computeJointJacobians`` and
+        ``updateFramePlacements`` (so ``data`` holds every frame's placement); then per
+        control point one ``getFrameJacobian`` (world-aligned, eq. 10) and one
+        ``getFrameClassicalAcceleration`` at q_ddot = 0, which is the drift
+        ``J_dot q_dot`` of eq. (16), and its placement's translation. Each quantity of all
+        points is written into its reused array at once; the points' velocities
+        ``p_dot = J q_dot`` are one matrix-vector product over all of them.
 
         Args:
             q: Joint positions [rad], shape (n,).
@@ -413,8 +443,13 @@ class RobotModel:
         Raises:
             BadInputError: ``q`` or ``v`` has the wrong shape or is not finite.
         """
-        q = self._vector(q, 'q')
-        v = self._vector(v, 'v')
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        shape = (self.n,)
+        # q·q + v·v is finite only if every entry is (and |x| < ~1e154): no FP warning.
+        if q.shape != shape or v.shape != shape or not math.isfinite(q.dot(q) + v.dot(v)):
+            self._vector(q, 'q')
+            self._vector(v, 'v')
         model, data, snap = self.model, self.data, self._snapshot
         # The same state as the last call (e.g. the task and the filter of one cycle): the
         # arrays already hold it. Compared bit for bit, so only an exact repeat is reused.
@@ -427,20 +462,23 @@ class RobotModel:
         pin.updateFramePlacements(model, data)
         snap.q[:] = q
         snap.v[:] = v
-        # One Python-level call per quantity and point: this loop is most of the cost.
-        oMf, world = data.oMf, _WORLD
+        ids, world = self._cp_frame_ids, _WORLD
         jacobian, acceleration = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
-        positions, jacobians, jdot_qdot = snap.positions, snap.jacobians, snap.jdot_qdot
-        for i, fid in enumerate(self._cp_frame_ids):
-            positions[i] = oMf[fid].translation
-            jacobians[i] = jacobian(model, data, fid, world)[:3]
-            jdot_qdot[i] = acceleration(model, data, fid, world).linear
+        oMf = data.oMf
+        if ids:
+            self._frame_jacobians[...] = [jacobian(model, data, fid, world) for fid in ids]
+            span = self._cp_frame_range
+            frames = oMf[span[0]:span[1]].tolist() if span else [oMf[fid] for fid in ids]
+            snap.positions[...] = [placement.translation for placement in frames]
+            snap.jdot_qdot[...] = [acceleration(model, data, fid, world).linear
+                                   for fid in ids]
+            np.dot(self._frame_jacobians_flat, v, out=self._frame_velocities_flat)
         if self._task_id is not None:
             fid = self._task_id
+            snap.task_jacobian[:] = jacobian(model, data, fid, world)
             placement = oMf[fid]
             snap.task_position[:] = placement.translation
             snap.task_rotation[:] = placement.rotation
-            snap.task_jacobian[:] = jacobian(model, data, fid, world)
             snap.task_jdot_qdot[:] = acceleration(model, data, fid, world).vector
         return snap
 
