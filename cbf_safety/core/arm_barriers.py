@@ -181,7 +181,7 @@ class ObstacleBarrier:
             barrier = self._cache[count] = DistanceVelocityBarrier(
                 self.a_max, np.tile(self.radii_m, count))
         return barrier.pair_rows(
-            snapshot.positions, snapshot.jacobians @ snapshot.v, snapshot.jacobians,
+            snapshot.positions, snapshot.point_velocities(), snapshot.jacobians,
             snapshot.jdot_qdot, np.asarray(obstacles.positions, dtype=float),
             np.asarray(obstacles.velocities, dtype=float),
             np.asarray(obstacles.accelerations, dtype=float))
@@ -305,7 +305,7 @@ class PlaneBarrier(_CellBarrier):
         normal = self.normal
         gain = np.matmul(normal, snapshot.jacobians)                  # (k, n): nᵀJ
         d = snapshot.positions @ normal - getattr(self, '_offset')
-        return d, gain @ snapshot.v, gain, snapshot.jdot_qdot @ normal
+        return d, snapshot.point_velocities() @ normal, gain, snapshot.jdot_qdot @ normal
 
 
 @dataclass(frozen=True, eq=False)
@@ -381,7 +381,7 @@ class BoxBarrier(_CellBarrier):
         rotation, half = self.rotation, self.half_sizes
         jacobians = snapshot.jacobians
         x = snapshot.positions - self.center
-        x_dot = jacobians @ snapshot.v                                  # ṗ, (k, 3)
+        x_dot = snapshot.point_velocities()                             # ṗ, (k, 3)
         if rotation is not None:  # into the box frame: row vectors times R = (Rᵀ·)ᵀ
             x, x_dot = x @ rotation, x_dot @ rotation
         # δ = x − clip(x, −e, e): nonzero on the axes beyond a face.

@@ -268,19 +268,20 @@ class DistanceVelocityBarrier:
             obstacle_accelerations: (N, 3) m/s²; None for zero.
         """
         k, count = positions.shape[0], obstacle_positions.shape[0]
-        # Component-major (3, N, k) arrays: a dot product over x, y, z is then a sum of three
-        # (N, k) planes; reducing a length-3 last axis is several times slower in numpy.
-        # Relative position, velocity and drift of every pair in one broadcast: (9, N, k).
-        robot = np.concatenate((positions, velocities, jdot_qdot), axis=1).T
+        # Component-major arrays (quantity, x/y/z, N, k): a dot product over x, y, z is then
+        # a product and one sum over axis 1 of (N, k) planes (reducing a length-3 last axis
+        # is several times slower in numpy), and each numpy call does it for several
+        # quantities at once. Relative position, velocity and drift of every pair: one
+        # broadcast subtraction of the points' (3, 3, 1, k) and the obstacles' (3, 3, N, 1).
+        robot = np.array((positions.T, velocities.T, jdot_qdot.T))[:, :, None, :]
         if obstacle_accelerations is None:
-            obstacle = np.concatenate((obstacle_positions, obstacle_velocities,
-                                       np.zeros_like(obstacle_positions)), axis=1).T
-        else:
-            obstacle = np.concatenate((obstacle_positions, obstacle_velocities,
-                                       obstacle_accelerations), axis=1).T
-        relative = robot[:, None, :] - obstacle[:, :, None]
-        offset, w = relative[0:3], relative[3:6]
-        rho = np.sqrt(_dot3(offset, offset))                               # (N, k)
+            obstacle_accelerations = np.zeros_like(obstacle_positions)
+        obstacle = np.array((obstacle_positions.T, obstacle_velocities.T,
+                             obstacle_accelerations.T))[:, :, :, None]
+        relative = robot - obstacle                                         # (3, 3, N, k)
+        offset = relative[0]
+        squares = np.multiply(relative[:2], relative[:2]).sum(axis=1)      # ρ², ‖w‖²
+        rho = np.sqrt(squares[0])                                           # (N, k)
         close = None
         if rho.min() < _MIN_SEPARATION_M:  # coincident centres: direction +z (rare)
             close = rho < _MIN_SEPARATION_M
@@ -290,32 +291,34 @@ class DistanceVelocityBarrier:
         else:
             safe_rho = rho
             normal = offset / rho
+        # n̂·w = ḋ and n̂·(p̈ − a_obs) at q̈ = 0, in one product and one sum.
+        rates = np.multiply(normal, relative[1:]).sum(axis=1)              # (2, N, k)
+        d_dot = rates[0]
+        curvature = squares[1] - d_dot * d_dot
+        curvature /= safe_rho
+        if close is not None:
+            curvature[close] = 0.0
+        d_ddot_drift = curvature
+        d_ddot_drift += rates[1]
         radius = self.radius_m  # a float or a 1-D array (__post_init__)
         if isinstance(radius, np.ndarray) and radius.size == k * count:
             radius = radius.reshape(count, k)
         d = rho - radius
-        d_dot = _dot3(normal, w)
-        curvature = (_dot3(w, w) - d_dot * d_dot) / safe_rho
-        if close is not None:
-            curvature = np.where(close, 0.0, curvature)
-        d_ddot_drift = _dot3(normal, relative[6:9]) + curvature
         n = jacobians.shape[2]
         # n̂ᵀJ of every pair as k stacked (N, 3) @ (3, n) products, then in row order j·k + i.
         d_ddot_gain = np.matmul(normal.transpose(2, 1, 0), jacobians).transpose(
             1, 0, 2).reshape(count * k, n)
         # ḋ ≤ 0 (approaching): h = d − ḋ²/(2a_max), scale = −ḋ/a_max; else h = d, scale = 0.
-        closing = np.minimum(d_dot, 0.0)
-        scale = closing * (-1.0 / self.a_max)
-        h = d + 0.5 * closing * scale
-        lf = d_dot + scale * d_ddot_drift
+        scale = np.minimum(d_dot, 0.0)
+        scale *= -1.0 / self.a_max
+        h = d_dot * scale
+        h *= 0.5
+        h += d
+        lf = scale * d_ddot_drift
+        lf += d_dot
         lg = scale.reshape(-1, 1) * d_ddot_gain
-        return BarrierRows(h.ravel(), lg, lf.ravel(), d.ravel(), escape_lg=d_ddot_gain,
-                           escape_lf=d_ddot_drift.ravel())
-
-
-def _dot3(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Return Σ_c x[c] y[c] of two component-major (3, ...) arrays."""
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+        return BarrierRows(h.reshape(-1), lg, lf.reshape(-1), d.reshape(-1),
+                           escape_lg=d_ddot_gain, escape_lf=d_ddot_drift.reshape(-1))
 
 
 @dataclass(frozen=True)
