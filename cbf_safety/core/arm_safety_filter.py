@@ -37,7 +37,7 @@ from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.validation import fields_nonnegative, fields_positive, shown
 from cbf_safety.core.robot_model import KinematicsSnapshot, RobotModel
 from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
-                                           SafetyFilterSettings)
+                                           SafetyFilterSettings, _lowest)
 
 
 #: The relaxed QP asks a violated pair for d̈ ≥ ESCAPE_FACTOR·a_max (soft: "as hard as possible").
@@ -197,8 +197,12 @@ class ArmSafetyFilter:
         self._dt = config.period_s
         self._inv_dt = 1.0 / config.period_s
         self._neg_max_acceleration = -self.max_acceleration
-        self._neg_max_velocity = -self.max_velocity
-        self._diagonal = np.arange(n) * (n + 1)
+        self._velocity_rate_dt = -1.0  # the Δt of _velocity_rate (none yet)
+        self._velocity_pair = np.array([-max_velocity, max_velocity])  # (2, n), rad/s
+        self._velocity_rate = np.zeros((2, n))  # [−q̇_max; q̇_max]/Δt, rad/s², while Δt is
+        # The task Hessian of step, rebuilt in place each cycle, and a view of its diagonal.
+        self._hessian = np.zeros((n, n))
+        self._hessian_diagonal = self._hessian.reshape(n * n)[::n + 1]
 
     @property
     def barriers(self) -> tuple[ArmBarrier, ...]:
@@ -232,14 +236,17 @@ class ArmSafetyFilter:
         When q̇ is already beyond q̇_max (the limit was lowered at run time), the box
         collapses to the strongest deceleration the acceleration limit allows.
         """
-        v, inv_dt = self.v, self._inv_dt
-        lower = np.maximum(self._neg_max_acceleration, (self._neg_max_velocity - v) * inv_dt)
-        upper = np.minimum(self.max_acceleration, (self.max_velocity - v) * inv_dt)
-        empty = lower > upper
-        if empty.any():
-            brake = -np.sign(v) * self.max_acceleration
-            return np.where(empty, brake, lower), np.where(empty, brake, upper)
-        return lower, upper
+        inv_dt = self._inv_dt
+        if self._velocity_rate_dt != self._dt:
+            np.multiply(self._velocity_pair, inv_dt, out=self._velocity_rate)
+            self._velocity_rate_dt = self._dt
+        # Both bounds at once: (±q̇_max − q̇)/Δt, then clipped to ±q̈_max. Where q̇ is beyond
+        # q̇_max + q̈_max Δt both clip to the same bound, −sign(q̇) q̈_max: the strongest
+        # deceleration (the box max(−q̈_max, ·) ≤ min(q̈_max, ·) would be empty there).
+        box = self._velocity_rate - self.v * inv_dt
+        np.maximum(box, self._neg_max_acceleration, out=box)
+        np.minimum(box, self.max_acceleration, out=box)
+        return box[0], box[1]
 
     def brake_acceleration(self) -> np.ndarray:
         """Return the strongest stop within the limits: q̈ = −q̇/Δt clipped to the box."""
@@ -267,11 +274,14 @@ class ArmSafetyFilter:
         # Task term of eq. (18): H = JᵀWJ + λI, g = −JᵀW(u_des − J̇q̇) + λ k_d q̇.
         jac = snap.task_jacobian
         weighted_t = jac.T * self._weights                     # (JᵀW), (n, 6)
-        hessian = weighted_t @ jac
-        reg = cfg.regularization * max(float(hessian.trace()) / self.n, 1e-6)
-        hessian.flat[self._diagonal] += reg
-        residual = np.asarray(u_des, dtype=float) - snap.task_jdot_qdot
-        gradient = (reg * cfg.joint_damping) * snap.v - weighted_t @ residual
+        hessian = np.matmul(weighted_t, jac, out=self._hessian)
+        # trace(H) from its diagonal as a list: a Python sum of n floats beats a reduction.
+        trace = sum(self._hessian_diagonal.tolist())
+        reg = cfg.regularization * max(trace / self.n, 1e-6)
+        self._hessian_diagonal += reg
+        residual = np.subtract(u_des, snap.task_jdot_qdot)
+        gradient = weighted_t @ residual
+        np.subtract((reg * cfg.joint_damping) * snap.v, gradient, out=gradient)
         return self._filter(start, snap, obstacles, hessian, gradient)
 
     def step_joint(self, plan_q: ArrayLike, plan_v: ArrayLike, obstacles: ObstacleSet,
@@ -320,13 +330,14 @@ class ArmSafetyFilter:
             a_all, b_all, relaxed, cell = self._stacked_rows(snap, obstacles, rows)
         elif rows is not None:
             a_all = rows.lg
-            b_all = -cfg.gamma * rows.h - rows.lf
+            b_all = rows.h * -cfg.gamma
+            b_all -= rows.lf
             # Relaxed-QP rows: a pair already inside the margin (h < 0) asks for d̈ ≥ 3 a_max,
             # softened: to accelerate away as hard as the limits allow, since its own row
             # loses its grip near ḋ = 0. (Without such a pair they are the rows themselves.)
-            violated = rows.h < 0.0
             relaxed = None
-            if violated.any():
+            if not _lowest(rows.h) >= 0.0:  # some h < 0 (or NaN)
+                violated = rows.h < 0.0
                 relaxed = (np.where(violated[:, None], rows.escape_lg, a_all),
                            np.where(violated, ESCAPE_FACTOR * cfg.a_max - rows.escape_lf, b_all))
         else:

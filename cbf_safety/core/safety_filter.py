@@ -56,8 +56,20 @@ QP_SOLVERS = ('proxqp', 'daqp')
 
 
 def _within(residual: np.ndarray, scale: np.ndarray, tol: float) -> bool:
-    """Whether ‖residual‖ ≤ tol·(1 + ‖scale‖) (False when either is not finite)."""
-    return bool(np.vdot(residual, residual) <= tol * tol * (1.0 + np.vdot(scale, scale)))
+    """Whether ‖residual‖ ≤ tol·(1 + ‖scale‖) for 1-D arrays (False when not finite)."""
+    return bool(residual.dot(residual) <= tol * tol * (1.0 + scale.dot(scale)))
+
+
+#: Up to this many entries the smallest is found by Python's ``min`` on a list: for the
+#: filter's few rows (n + m ≲ 30) that is several times faster than a numpy reduction.
+_FEW = 32
+
+
+def _lowest(x: np.ndarray) -> float:
+    """Return the smallest entry of a non-empty 1-D array (NaN entries: see callers)."""
+    if x.shape[0] <= _FEW:
+        return min(x.tolist())
+    return float(x.min())
 
 
 class FilterStatus(enum.Enum):
@@ -331,6 +343,8 @@ class SafetyFilterQP:
     def _allocate(self, m: int) -> None:
         self.max_rows = m
         self._margin = np.zeros(m + 2 * self.n)
+        self._margin_squares = 0.0  # Σ margin² of the last _check
+        self._rows_lowest = math.inf  # the smallest row margin of the last _check
         self._zeros = np.zeros(m)
         self._zeros.setflags(write=False)  # the slack of every OPTIMAL result, shared
         self._workspace(m)
@@ -395,10 +409,9 @@ class SafetyFilterQP:
         # gives an infinite or NaN margin), and a stationary u means finite H and g.
         free = self._unconstrained(h, g)
         if free is not None and self._check(free, a, b, lower, upper) <= 0.0:
-            margins = self._margin[:m + 2 * n]
-            if math.isfinite(vdot(margins, margins)):  # (and lower ≤ upper, too)
+            if math.isfinite(self._margin_squares):  # (and lower ≤ upper, too)
                 return self._result(free, FilterStatus.OPTIMAL, self._margin[:m], b,
-                                    self._zeros[:m], 0, start)
+                                    self._zeros[:m], 0, start, lowest=self._rows_lowest)
         # Entries beyond ~1e150 overflow the sums and count as non-finite.
         if not math.isfinite(vdot(h, h) + vdot(g, g) + vdot(a, a) + vdot(b, b)
                              + vdot(lower, lower) + vdot(upper, upper)):
@@ -622,18 +635,34 @@ class SafetyFilterQP:
         rows -= b
         np.subtract(u, lower, out=margin[m:m + n])
         np.subtract(upper, u, out=margin[m + n:m + 2 * n])
-        worst = -float(margin[:m + 2 * n].min())  # NaN when u is not finite
-        return worst if worst == worst else math.inf
+        margins = margin[:m + 2 * n]
+        # The sum of squares is NaN when some margin is (u not finite), inf when some margin
+        # is infinite or beyond ~1e154; kept for the caller's finiteness test.
+        squares = self._margin_squares = float(margins.dot(margins))
+        if squares != squares:
+            self._rows_lowest = math.nan
+            return math.inf
+        if m + 2 * n <= _FEW:  # one list, two Python mins: faster than numpy's for few
+            values = margins.tolist()
+            rows_lowest = min(values[:m]) if m else math.inf
+            box_lowest = min(values[m:])
+        else:
+            rows_lowest = float(rows.min()) if m else math.inf
+            box_lowest = float(margin[m:m + 2 * n].min())
+        self._rows_lowest = rows_lowest  # for _result of this u
+        return -min(rows_lowest, box_lowest)
 
     def _result(self, u: np.ndarray, status: FilterStatus, residual: np.ndarray, b: np.ndarray,
-                slack: np.ndarray, iterations: int, start: float, reason: str = ''
-                ) -> FilterResult:
+                slack: np.ndarray, iterations: int, start: float, reason: str = '',
+                lowest: float | None = None) -> FilterResult:
+        """Build the result; ``lowest``: min(residual) when the caller knows it already."""
         if residual.shape[0]:
-            lowest = float(residual.min())
+            if lowest is None:
+                lowest = _lowest(residual)
             violation = max(0.0, -lowest)
             # A row is active within 1e-6 (1 + |b|); usually none is: one bound (‖b‖ ≥ |b_i|)
             # tells.
-            if lowest > 1e-6 * (1.0 + math.sqrt(np.vdot(b, b))):
+            if lowest > 1e-6 * (1.0 + math.sqrt(b.dot(b))):
                 active = _NONE_ACTIVE
             else:
                 active = np.flatnonzero(residual <= 1e-6 * (1.0 + np.abs(b)))
