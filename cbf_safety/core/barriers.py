@@ -280,10 +280,10 @@ class DistanceVelocityBarrier:
                              obstacle_accelerations.T))[:, :, :, None]
         relative = robot - obstacle                                         # (3, 3, N, k)
         offset = relative[0]
-        squares = np.multiply(relative[:2], relative[:2]).sum(axis=1)      # ρ², ‖w‖²
+        squares = _sum3(np.multiply(relative[:2], relative[:2]))          # ρ², ‖w‖²
         rho = np.sqrt(squares[0])                                           # (N, k)
         close = None
-        if rho.min() < _MIN_SEPARATION_M:  # coincident centres: direction +z (rare)
+        if np.minimum.reduce(rho, None) < _MIN_SEPARATION_M:  # coincident centres: +z (rare)
             close = rho < _MIN_SEPARATION_M
             safe_rho = np.where(close, 1.0, rho)
             normal = offset / safe_rho
@@ -292,7 +292,7 @@ class DistanceVelocityBarrier:
             safe_rho = rho
             normal = offset / rho
         # n̂·w = ḋ and n̂·(p̈ − a_obs) at q̈ = 0, in one product and one sum.
-        rates = np.multiply(normal, relative[1:]).sum(axis=1)              # (2, N, k)
+        rates = _sum3(np.multiply(normal, relative[1:]))                  # (2, N, k)
         d_dot = rates[0]
         curvature = squares[1] - d_dot * d_dot
         curvature /= safe_rho
@@ -319,6 +319,11 @@ class DistanceVelocityBarrier:
         lg = scale.reshape(-1, 1) * d_ddot_gain
         return BarrierRows(h.reshape(-1), lg, lf.reshape(-1), d.reshape(-1),
                            escape_lg=d_ddot_gain, escape_lf=d_ddot_drift.reshape(-1))
+
+
+def _sum3(x: np.ndarray) -> np.ndarray:
+    """Return the sum over axis 1 (x, y, z) of a (quantity, 3, ...) array."""
+    return np.add.reduce(x, 1)
 
 
 @dataclass(frozen=True)

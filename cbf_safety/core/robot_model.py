@@ -340,27 +340,35 @@ class RobotModel:
         self._aux_data = model.createData()
 
         k = len(self.control_points)
-        # The reused snapshot's arrays, filled in place: the control points' 6-D LWA frame
-        # Jacobians (k, 6, n), whose linear rows are the snapshot's (k, 3, n) Jacobians, and
-        # their velocities J q_dot (k, 6), whose linear part is the points' velocities.
-        self._frame_jacobians = np.zeros((k, 6, self.n))
-        self._frame_velocities = np.zeros((k, 6))
-        self._frame_velocities_flat = self._frame_velocities.reshape(6 * k)
-        self._frame_jacobians_flat = self._frame_jacobians.reshape(6 * k, self.n)
+        # The frames read every cycle: the control points, then the task frame. Each
+        # quantity of all of them is one array, filled in place; the snapshot's arrays are
+        # views of it: the 6-D LWA frame Jacobians (f, 6, n), whose linear rows are the
+        # points' (k, 3, n) Jacobians and whose last is the task's; the classical
+        # accelerations at q_ddot = 0 (f, 6); the positions (f, 3); and the frames'
+        # velocities J q_dot (f, 6), whose linear part is the points' velocities.
+        ids = self._cp_frame_ids
+        self._frame_ids = ids + ([] if self._task_id is None else [self._task_id])
+        f = len(self._frame_ids)
+        self._frame_jacobians = np.zeros((f, 6, self.n))
+        self._frame_accelerations = np.zeros((f, 6))
+        self._frame_positions = np.zeros((f, 3))
+        self._frame_velocities = np.zeros((f, 6))
+        self._frame_velocities_flat = self._frame_velocities.reshape(6 * f)
+        self._frame_jacobians_flat = self._frame_jacobians.reshape(6 * f, self.n)
         self._snapshot = KinematicsSnapshot(
             q=np.zeros(self.n), v=np.zeros(self.n),
-            positions=np.zeros((k, 3)), jacobians=self._frame_jacobians[:, :3, :],
-            jdot_qdot=np.zeros((k, 3)), velocities=self._frame_velocities[:, :3])
+            positions=self._frame_positions[:k], jacobians=self._frame_jacobians[:k, :3, :],
+            jdot_qdot=self._frame_accelerations[:k, :3],
+            velocities=self._frame_velocities[:k, :3])
         if self._task_id is not None:
-            self._snapshot.task_position = np.zeros(3)
+            self._snapshot.task_position = self._frame_positions[k]
             self._snapshot.task_rotation = np.eye(3)
-            self._snapshot.task_jacobian = np.zeros((6, self.n))
-            self._snapshot.task_jdot_qdot = np.zeros(6)
+            self._snapshot.task_jacobian = self._frame_jacobians[k]
+            self._snapshot.task_jdot_qdot = self._frame_accelerations[k]
         self._zero_acc = np.zeros(self.n)
         self._snapshot_key = b''
         # The control-point frames were appended one after the other: one slice of data.oMf
         # (one call) holds their placements.
-        ids = self._cp_frame_ids
         self._cp_frame_range: tuple[int, int] | None = None
         if ids and ids == list(range(ids[0], ids[0] + len(ids))):
             self._cp_frame_range = (ids[0], ids[0] + len(ids))
@@ -425,11 +433,12 @@ class RobotModel:
 
         One kinematics pass, ``forwardKinematics(q, v, 0)``, ``computeJointJacobians`` and
         ``updateFramePlacements`` (so ``data`` holds every frame's placement); then per
-        control point one ``getFrameJacobian`` (world-aligned, eq. 10) and one
-        ``getFrameClassicalAcceleration`` at q_ddot = 0, which is the drift
-        ``J_dot q_dot`` of eq. (16), and its placement's translation. Each quantity of all
-        points is written into its reused array at once; the points' velocities
-        ``p_dot = J q_dot`` are one matrix-vector product over all of them.
+        control point and the task frame one ``getFrameJacobian`` (world-aligned, eq. 10)
+        and one ``getFrameClassicalAcceleration`` at q_ddot = 0, which is the drift
+        ``J_dot q_dot`` of eq. (16), and its placement. Each quantity of all these frames
+        is written into its reused array at once (the snapshot's arrays are views of
+        them); the points' velocities ``p_dot = J q_dot`` are one matrix-vector product
+        over all of them.
 
         Args:
             q: Joint positions [rad], shape (n,).
@@ -462,24 +471,22 @@ class RobotModel:
         pin.updateFramePlacements(model, data)
         snap.q[:] = q
         snap.v[:] = v
-        ids, world = self._cp_frame_ids, _WORLD
+        ids, world = self._frame_ids, _WORLD
+        if not ids:
+            return snap
         jacobian, acceleration = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
-        oMf = data.oMf
-        if ids:
-            self._frame_jacobians[...] = [jacobian(model, data, fid, world) for fid in ids]
-            span = self._cp_frame_range
-            frames = oMf[span[0]:span[1]].tolist() if span else [oMf[fid] for fid in ids]
-            snap.positions[...] = [placement.translation for placement in frames]
-            snap.jdot_qdot[...] = [acceleration(model, data, fid, world).linear
-                                   for fid in ids]
-            np.dot(self._frame_jacobians_flat, v, out=self._frame_velocities_flat)
+        oMf, span = data.oMf, self._cp_frame_range
+        # The control points' and the task's placements: one slice of data.oMf, one index.
+        frames = oMf[span[0]:span[1]].tolist() if span else [oMf[fid] for fid in
+                                                             self._cp_frame_ids]
         if self._task_id is not None:
-            fid = self._task_id
-            snap.task_jacobian[:] = jacobian(model, data, fid, world)
-            placement = oMf[fid]
-            snap.task_position[:] = placement.translation
-            snap.task_rotation[:] = placement.rotation
-            snap.task_jdot_qdot[:] = acceleration(model, data, fid, world).vector
+            frames.append(oMf[self._task_id])
+            snap.task_rotation[...] = frames[-1].rotation
+        self._frame_positions[...] = [placement.translation for placement in frames]
+        self._frame_jacobians[...] = [jacobian(model, data, fid, world) for fid in ids]
+        self._frame_accelerations[...] = [acceleration(model, data, fid, world).vector
+                                          for fid in ids]
+        np.dot(self._frame_jacobians_flat, v, out=self._frame_velocities_flat)
         return snap
 
     def positions(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:

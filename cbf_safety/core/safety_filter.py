@@ -56,8 +56,8 @@ QP_SOLVERS = ('proxqp', 'daqp')
 
 
 def _within(residual: np.ndarray, scale: np.ndarray, tol: float) -> bool:
-    """Whether ‖residual‖ ≤ tol·(1 + ‖scale‖) for 1-D arrays (False when not finite)."""
-    return bool(residual.dot(residual) <= tol * tol * (1.0 + scale.dot(scale)))
+    """Whether ‖residual‖ ≤ tol·(1 + ‖scale‖) (False when either is not finite)."""
+    return bool(np.vdot(residual, residual) <= tol * tol * (1.0 + np.vdot(scale, scale)))
 
 
 #: Up to this many entries the smallest is found by Python's ``min`` on a list: for the
@@ -636,9 +636,10 @@ class SafetyFilterQP:
         np.subtract(u, lower, out=margin[m:m + n])
         np.subtract(upper, u, out=margin[m + n:m + 2 * n])
         margins = margin[:m + 2 * n]
-        # The sum of squares is NaN when some margin is (u not finite), inf when some margin
-        # is infinite or beyond ~1e154; kept for the caller's finiteness test.
-        squares = self._margin_squares = float(margins.dot(margins))
+        # The sum of squares (BLAS, no FP warnings) is NaN when some margin is (u not
+        # finite), inf when some margin is infinite or beyond ~1e154; kept for the caller's
+        # finiteness test.
+        squares = self._margin_squares = float(np.vdot(margins, margins))
         if squares != squares:
             self._rows_lowest = math.nan
             return math.inf
@@ -662,7 +663,7 @@ class SafetyFilterQP:
             violation = max(0.0, -lowest)
             # A row is active within 1e-6 (1 + |b|); usually none is: one bound (‖b‖ ≥ |b_i|)
             # tells.
-            if lowest > 1e-6 * (1.0 + math.sqrt(b.dot(b))):
+            if lowest > 1e-6 * (1.0 + math.sqrt(np.vdot(b, b))):
                 active = _NONE_ACTIVE
             else:
                 active = np.flatnonzero(residual <= 1e-6 * (1.0 + np.abs(b)))
