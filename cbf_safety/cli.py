@@ -91,7 +91,7 @@ def _replay(args: argparse.Namespace) -> int:
         except ModuleNotFoundError:
             return _not_yet('replay --realtime')
         summary = run_live(args.bag, out, args.params, args.gamma, args.delay,
-                           not args.no_predictor)
+                           not args.no_predictor, layout=args.layout)
     else:
         update, close = _progress_bar(f'replay {_bag_name(args.bag)}')
         try:
@@ -155,7 +155,7 @@ def _demo(args: argparse.Namespace) -> int:
         from cbf_safety.ros.live import run_demo
     except ModuleNotFoundError:
         return _not_yet('demo')
-    return run_demo(args.out)
+    return run_demo(args.out, args.layout)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -170,6 +170,14 @@ def _bench(args: argparse.Namespace) -> int:
     return EXIT_FAILURE if failed else EXIT_OK
 
 
+def layout_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--layout``: how the live nodes run (with ``demo`` and ``replay --realtime``)."""
+    from cbf_safety.ros.experiment_run import DEFAULT_LAYOUT, LAYOUTS
+    parser.add_argument('--layout', choices=LAYOUTS, default=DEFAULT_LAYOUT,
+                        help='live nodes in one process (pipeline, the default: fewer cores, '
+                             'lower latency) or each its own process (separate)')
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the parser with one sub-command per row of the command table."""
     from cbf_safety.paper import EXAMPLES
@@ -178,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser('demo', help='run every node over DDS on the bundled bag, report')
     demo.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
+    layout_option(demo)
     demo.set_defaults(run=_demo)
 
     def experiment_options(p: argparse.ArgumentParser) -> None:
@@ -194,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument('--gamma', type=_positive, help='CBF gain gamma [1/s]')
     replay.add_argument('--realtime', action='store_true',
                         help='go through the ROS nodes over DDS in real time')
+    layout_option(replay)
     replay.set_defaults(run=_replay)
 
     sweep = sub.add_parser('sweep', help='one replay per gamma of the same bag')

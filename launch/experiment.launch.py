@@ -3,7 +3,8 @@
     ros2 launch cbf_safety experiment.launch.py
     ros2 launch cbf_safety experiment.launch.py bag:=/path/to/bag gamma:=10 record:=/tmp/out
 
-Every node of the pipeline runs as its own process; the bag player replays the bundled
+The pipeline's five nodes run in the one ``pipeline`` process (``layout:=separate``: each
+its own process, as ``ros2 run`` starts them); the bag player replays the bundled
 ``walk_around`` recording (or ``bag:=``) on its obstacle topic, and with ``record:=FOLDER``
 the recorder writes the run as rosbag2 MCAP (the player waits for it). When the bag is
 played the launch ends: every node gets SIGINT, the recorder closes its bag. ``rviz:=true``
@@ -31,7 +32,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from cbf_safety.core.errors import BadInputError
-from cbf_safety.ros.experiment_run import PIPELINE, launch_parameter_file
+from cbf_safety.ros.experiment_run import LAYOUTS, layout_executables, launch_parameter_file
 
 
 def _nodes(context):
@@ -48,8 +49,11 @@ def _nodes(context):
         # node and exits 1.
         raise RuntimeError(f'cbf_safety: {err}') from None
     views = _views(share) if LaunchConfiguration('rviz').perform(context) == 'true' else []
-    names = [*PIPELINE, *(['bag_recorder'] if recorded else [])]
-    nodes = [Node(package='cbf_safety', executable=name, name=name, output='screen',
+    executables = layout_executables(LaunchConfiguration('layout').perform(context))
+    names = [*executables, *(['bag_recorder'] if recorded else [])]
+    # No name= for the pipeline: launch_ros would remap __node, renaming all five nodes.
+    nodes = [Node(package='cbf_safety', executable=name,
+                  **({} if name == 'pipeline' else {'name': name}), output='screen',
                   parameters=[str(params)]) for name in names]
     player = Node(package='cbf_safety', executable='bag_player', name='bag_player',
                   output='screen', parameters=[str(params)])
@@ -107,6 +111,9 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('record', default_value='',
                               description='folder to record the run to, must not exist '
                                           '(default: no recording)'),
+        DeclareLaunchArgument('layout', default_value=LAYOUTS[0], choices=list(LAYOUTS),
+                              description='the five nodes in one process (pipeline) or '
+                                          'each its own process (separate)'),
         DeclareLaunchArgument('rviz', default_value='false', choices=['true', 'false'],
                               description='also start RViz2 with config/rviz/experiment.rviz '
                                           '(and robot_state_publisher for the TF)'),

@@ -23,6 +23,25 @@ from cbf_safety.experiment.parameters import (NODES, default_parameters, load_pa
 PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_trajectory',
             'safety_filter')
 """The nodes of Fig. 11, in the order they are started (the player comes last)."""
+LAYOUTS = ('pipeline', 'separate')
+"""How the nodes of :data:`PIPELINE` run: all five in the ``pipeline`` executable (one
+process, one executor; the default: at 125 Hz it met the bench's targets with 0.59 cores
+where five processes took 1.02 cores and missed the latency target), or each its own
+process."""
+DEFAULT_LAYOUT = 'pipeline'
+
+
+def layout_executables(layout: str) -> tuple[str, ...]:
+    """Return the executables that run :data:`PIPELINE` in ``layout`` (see :data:`LAYOUTS`).
+
+    Raises:
+        BadInputError: Not a known layout.
+    """
+    if layout not in LAYOUTS:
+        raise BadInputError(f'layout must be one of {", ".join(LAYOUTS)}, got {layout!r}')
+    return ('pipeline',) if layout == 'pipeline' else PIPELINE
+
+
 RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/joint_states',
             '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
             '/safety_filter/markers', '/diagnostics', '/robot_description')

@@ -36,7 +36,8 @@ from cbf_safety.experiment.closed_loop import ExperimentConfig
 from cbf_safety.experiment.parameters import experiment_config, write_parameter_file
 from cbf_safety.experiment.paths import bundled_bag, default_out
 from cbf_safety.experiment.statistics import spread
-from cbf_safety.ros.experiment_run import PIPELINE, run_parameters
+from cbf_safety.ros.experiment_run import (DEFAULT_LAYOUT, PIPELINE, layout_executables,
+                                           run_parameters)
 from cbf_safety.ros.launcher import NodeProcesses
 
 START_TIMEOUT_S = 60.0
@@ -104,9 +105,12 @@ class StopSignals:
 
 
 def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
-             delay: float | None, use_predictor: bool, startup_s: float = 1.0
-             ) -> dict[str, Any]:
+             delay: float | None, use_predictor: bool, startup_s: float = 1.0,
+             layout: str = DEFAULT_LAYOUT) -> dict[str, Any]:
     """Run the nodes over DDS on ``bag`` in real time; write OUT/result/ and summary.json.
+
+    ``layout``: the five nodes in the one ``pipeline`` process, or ``separate`` processes
+    (:data:`cbf_safety.ros.experiment_run.LAYOUTS`).
 
     The player starts once every other node has logged its start line (they load Pinocchio
     and the URDF, which takes seconds on a loaded machine) and ``startup_s`` more have
@@ -119,6 +123,7 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     """
     out = Path(out).resolve()  # the nodes run in their log folder: every path absolute
     result = out / 'result'
+    executables = layout_executables(layout)
     values, recording = run_parameters(bag, result, params, gamma, delay, use_predictor)
     out.mkdir(parents=True, exist_ok=True)
     param_file = out / 'parameters.yaml'
@@ -126,11 +131,12 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
 
     domain = caller_domain()
     processes = NodeProcesses(domain, out / 'logs')
-    print(f'cbf_safety: nodes on ROS_DOMAIN_ID {domain} (localhost discovery); logs in '
-          f'{out / "logs"}/', flush=True)
+    print(f'cbf_safety: nodes on ROS_DOMAIN_ID {domain} (localhost discovery, {layout} '
+          f'layout); logs in {out / "logs"}/', flush=True)
     with StopSignals() as stop:
         try:
-            _run_nodes(processes, param_file, recording.duration_s + 60.0, startup_s, stop)
+            _run_nodes(processes, executables, param_file, recording.duration_s + 60.0,
+                       startup_s, stop)
         finally:
             processes.stop_all()
     if stop.requested:
@@ -143,7 +149,7 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     summary = summary_from_result_bag(result, config, recording.topic)
     summary.update({'bag': str(Path(bag).resolve()), 'delay_s': config.delay_s,
                     'predictor': use_predictor,
-                    'replay': 'realtime'})
+                    'replay': 'realtime', 'layout': layout})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -179,14 +185,14 @@ def wait_until_started(processes: NodeProcesses, nodes: tuple[str, ...] | list[s
     return True
 
 
-def _run_nodes(processes: NodeProcesses, param_file: Path, play_timeout_s: float,
-               startup_s: float, stop: StopSignals) -> None:
+def _run_nodes(processes: NodeProcesses, executables: tuple[str, ...], param_file: Path,
+               play_timeout_s: float, startup_s: float, stop: StopSignals) -> None:
     """Start the pipeline and the recorder, then the player; return when it is done or stopped.
 
     Raises:
         RuntimeError: A node exited at start, or the player did not finish in time.
     """
-    nodes = (*PIPELINE, 'bag_recorder')
+    nodes = (*executables, 'bag_recorder')
     for node in nodes:
         if stop.requested:
             return
@@ -301,7 +307,7 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
     }
 
 
-def run_demo(out: Path | None) -> int:
+def run_demo(out: Path | None, layout: str = DEFAULT_LAYOUT) -> int:
     """``cbf_safety demo``: the bundled walk_around bag through the live nodes, reported."""
     from cbf_safety.experiment.plots import plot_barrier, plot_trajectory
     from cbf_safety.experiment.replay import build_config, run_replay
@@ -309,7 +315,7 @@ def run_demo(out: Path | None) -> int:
     out = out or default_out('demo', bag.name)
     print(f'cbf_safety demo: starting the nodes over DDS and playing {bag.name} '
           f'(about {read_obstacle_recording(bag).duration_s:.0f} s in real time)', flush=True)
-    live = run_live(bag, out, None, None, None, True)
+    live = run_live(bag, out, None, None, None, True, layout=layout)
     print('cbf_safety demo: the same bag offline, for comparison', flush=True)
     offline, log, _ = run_replay(bag, out / 'offline', build_config(None, None, None, True))
     config = build_config(None, None, None, True)
