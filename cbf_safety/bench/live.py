@@ -74,6 +74,9 @@ FULL_SECONDS = 30.0
 """Measured seconds per rate of the full run."""
 QUICK = ((125.0, 4.0),)
 """(rate Hz, seconds) of ``--quick``."""
+SINGLE_EXECUTOR_RATES_HZ = (125.0, 500.0)
+"""Rates of a full run at which five processes on ``SingleThreadedExecutor`` are measured
+too (1 kHz is out of its reach: 450 µs of CPU per timer tick, measured)."""
 TARGET_RATES_HZ = (125.0, 500.0)
 """Rates with a target (issue 5); the others are reported without one."""
 LATENCY_MARGIN_MS = 2.0
@@ -193,8 +196,8 @@ LAYOUTS = ('separate', 'pipeline')
 
 
 def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
-               state_rate_hz: float | None = None, layout: str = LAYOUTS[0]
-               ) -> dict[str, Any]:
+               state_rate_hz: float | None = None, layout: str = LAYOUTS[0],
+               executor: str | None = None) -> dict[str, Any]:
     """Run the pipeline over DDS with the filter at ``rate_hz``; return the bench row.
 
     Args:
@@ -205,8 +208,10 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
         state_rate_hz: ``robot_driver_sim``'s ``rate`` (its ``/joint_states``, hence the
             predicted states and the nominal acceleration); default ``rate_hz``, a robot
             interface reporting as often as it is commanded.
-        layout: one of :data:`LAYOUTS`; the executor is ``CBF_SAFETY_EXECUTOR``'s
-            (:func:`cbf_safety.ros.spinning.executor_choice`), reported in the row.
+        layout: one of :data:`LAYOUTS`.
+        executor: the nodes' executor (``events`` or ``single``, set for them as
+            ``CBF_SAFETY_EXECUTOR``); default the caller's ``CBF_SAFETY_EXECUTOR``
+            (:func:`cbf_safety.ros.spinning.executor_choice`). Reported in the row.
 
     Returns:
         The ``live`` row (docs/INTERFACES.md): ``rate_hz``, ``missed_deadlines``,
@@ -219,17 +224,19 @@ def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
     """
     if out is None:
         with tempfile.TemporaryDirectory(prefix='cbf_safety_live_') as scratch:
-            return bench_live(rate_hz, seconds, Path(scratch), state_rate_hz, layout)
+            return bench_live(rate_hz, seconds, Path(scratch), state_rate_hz, layout,
+                              executor)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix='bag_', dir=out) as scratch:
         bag, topic = sent_at_stamps_bag(bundled_bag(BAG), Path(scratch) / BAG,
                                         seconds + BAG_MARGIN_S)
-        return _measure(rate_hz, seconds, out, bag, state_rate_hz, layout)
+        return _measure(rate_hz, seconds, out, bag, state_rate_hz, layout, executor)
 
 
 def _measure(rate_hz: float, seconds: float, out: Path, bag: Path,
-             state_rate_hz: float | None, layout: str) -> dict[str, Any]:
+             state_rate_hz: float | None, layout: str, executor: str | None
+             ) -> dict[str, Any]:
     from cbf_safety.experiment.parameters import write_parameter_file
     from cbf_safety.ros.experiment_run import run_parameters
     from cbf_safety.ros.live import StopSignals, wait_until_started
@@ -245,6 +252,9 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path,
     write_parameter_file(param_file, values)
     domain = _domain(rate_hz)
     processes = NodeProcesses(domain, out / 'logs')
+    if executor is not None:
+        processes.env['CBF_SAFETY_EXECUTOR'] = executor
+    executor = processes.env.get('CBF_SAFETY_EXECUTOR', '').strip() or executor_choice()
     subscriber: TimingSubscriber | None = None
     with StopSignals() as stop:
         try:
@@ -290,7 +300,7 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path,
         'rate_hz': float(rate_hz), 'missed_deadlines': stats.pop('missed_deadlines'),
         'latency_p99_ms': stats.pop('latency_p99_ms'), 'seconds': float(seconds),
         'state_rate_hz': float(values['robot_driver_sim']['rate']), 'bag': BAG,
-        'layout': layout, 'executor': executor_choice(),
+        'layout': layout, 'executor': executor,
         'load_average_before': load_before,
         'load_average': [round(x, 2) for x in os.getloadavg()],
     }
@@ -350,9 +360,14 @@ def run_live_part(quick: bool, out: Path | None = None,
                   layouts: tuple[str, ...] = LAYOUTS) -> list[dict[str, Any]]:
     """Part 4: one :func:`bench_live` per rate and layout; one that fails is a ``failed`` row.
 
+    A full run (not ``quick``, no ``runs``) also measures five processes on rclpy's
+    ``SingleThreadedExecutor`` at :data:`SINGLE_EXECUTOR_RATES_HZ`, beside the default
+    ``EventsExecutor``: the executors side by side.
+
     Args:
         quick: :data:`QUICK` instead of :data:`RATES_HZ` × :data:`FULL_SECONDS`.
-        out: folder for each run's logs (``live_<rate>hz/``); default temporary ones.
+        out: folder for each run's logs (``live_<rate>hz_<layout>[_<executor>]/``); default
+            temporary ones.
         runs: (rate Hz, seconds) pairs overriding both.
         layouts: the layouts to measure at each rate (default both, separate first).
 
@@ -360,18 +375,25 @@ def run_live_part(quick: bool, out: Path | None = None,
         One row per rate. A run that raises (no rclpy, a node that does not start) is a
         ``failed`` row with the reason, printed too, so the other parts' results stand.
     """
+    full = runs is None and not quick
     plan = runs or (QUICK if quick else tuple((r, FULL_SECONDS) for r in RATES_HZ))
     rows = []
     for rate, seconds in plan:
-        for layout in layouts:
-            print(f'bench: live pipeline at {rate:g} Hz for {seconds:g} s, {layout}',
-                  flush=True)
+        cases: list[tuple[str, str | None]] = [(layout, None) for layout in layouts]
+        if full and rate in SINGLE_EXECUTOR_RATES_HZ:
+            cases.append(('separate', 'single'))
+        for layout, executor in cases:
+            name = layout + (f', {executor} executor' if executor else '')
+            print(f'bench: live pipeline at {rate:g} Hz for {seconds:g} s, {name}', flush=True)
             try:
-                folder = None if out is None else Path(out) / f'live_{rate:g}hz_{layout}'
-                rows.append(bench_live(rate, seconds, folder, layout=layout))
+                folder = None if out is None else Path(out) / (
+                    f'live_{rate:g}hz_{layout}' + (f'_{executor}' if executor else ''))
+                rows.append(bench_live(rate, seconds, folder, layout=layout,
+                                       executor=executor))
             except Exception as err:  # part 4 failing must not cost the other parts' results
                 reason = f'{type(err).__name__}: ' + ' '.join(str(err).split())
-                print(f'bench: live part at {rate:g} Hz ({layout}) failed: {reason}',
+                print(f'bench: live part at {rate:g} Hz ({name}) failed: {reason}',
                       file=sys.stderr, flush=True)
-                rows.append(dict(failed_row(rate, reason), layout=layout))
+                rows.append(dict(failed_row(rate, reason), layout=layout,
+                                 **({'executor': executor} if executor else {})))
     return rows

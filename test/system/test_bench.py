@@ -283,7 +283,7 @@ def test_live_statistics_without_commands() -> None:
 
 def test_a_failed_live_run_is_a_failed_row_not_a_crash(monkeypatch) -> None:
     """A run that raises becomes a ``failed`` row with the reason, NOT met in the table."""
-    def broken(rate_hz, seconds, out=None, layout='separate'):
+    def broken(rate_hz, seconds, out=None, layout='separate', executor=None):
         raise RuntimeError('safety_filter exited (code 2): bad parameter')
     monkeypatch.setattr(bench_live, 'bench_live', broken)
     rows = bench_live.run_live_part(True)
@@ -295,6 +295,24 @@ def test_a_failed_live_run_is_a_failed_row_not_a_crash(monkeypatch) -> None:
     table = bench_report.format_table(rows)
     assert 'NOT met' in table and 'bad parameter' in table
     json.dumps(rows)  # still valid JSON
+
+
+def test_a_full_live_part_puts_layouts_and_executors_side_by_side(monkeypatch) -> None:
+    """Every rate in both layouts on the EventsExecutor; five processes on the
+    SingleThreadedExecutor too where it can keep up (125 and 500 Hz), each row saying which."""
+    def measured(rate_hz, seconds, out=None, layout='separate', executor=None):
+        return {'part': 'live', 'rate_hz': rate_hz, 'seconds': seconds, 'layout': layout,
+                'executor': executor or 'events'}
+    monkeypatch.setattr(bench_live, 'bench_live', measured)
+    rows = bench_live.run_live_part(False)
+    assert [(r['rate_hz'], r['layout'], r['executor']) for r in rows] == [
+        (125.0, 'separate', 'events'), (125.0, 'pipeline', 'events'),
+        (125.0, 'separate', 'single'), (500.0, 'separate', 'events'),
+        (500.0, 'pipeline', 'events'), (500.0, 'separate', 'single'),
+        (1000.0, 'separate', 'events'), (1000.0, 'pipeline', 'events')]
+    assert {r['seconds'] for r in rows} == {bench_live.FULL_SECONDS}
+    quick = bench_live.run_live_part(True)
+    assert {r['executor'] for r in quick} == {'events'}
 
 
 def test_prediction_is_traced_to_the_estimate_it_was_made_from() -> None:
