@@ -16,7 +16,8 @@ import yaml
 
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.experiment.parameters import NODES, load_parameter_file
-from cbf_safety.ros.experiment_run import (PIPELINE, RECORDED, launch_parameter_file,
+from cbf_safety.ros.experiment_run import (DEFAULT_LAYOUT, LAYOUTS, PIPELINE, RECORDED,
+                                           launch_parameter_file, layout_executables,
                                            number_argument, run_parameters)
 from support.bags import BAGS, ROOT
 
@@ -99,11 +100,28 @@ def test_the_launch_file_passes_only_the_written_file_to_every_node() -> None:
     for call in ours:
         keywords = {k.arg: k.value for k in call.keywords}
         assert ast.unparse(keywords['parameters']) == '[str(params)]'
-    names = {ast.unparse(k.value) for call in ours for k in call.keywords if k.arg == 'name'}
-    assert names == {'name', "'bag_player'"}  # the pipeline's names come from PIPELINE
+    executables = {ast.unparse(k.value) for call in ours for k in call.keywords
+                   if k.arg == 'executable'}
+    assert executables == {'name', "'bag_player'"}  # the rest from layout_executables()
+    # Each node named as its executable, but the pipeline unnamed: launch_ros's name= is a
+    # __node remap, which would give all five nodes of that process one name.
+    computed = next(call for call in ours if ast.unparse(
+        {k.arg: k.value for k in call.keywords}['executable']) == 'name')
+    assert [ast.unparse(k.value) for k in computed.keywords if k.arg is None] == [
+        "{} if name == 'pipeline' else {'name': name}"]
     viewers = {ast.unparse(k.value) for call in nodes for k in call.keywords
                if k.arg == 'package'} - {"'cbf_safety'"}
     assert viewers == {"'robot_state_publisher'", "'tf2_ros'", "'rviz2'"}  # rviz:=true
     source = LAUNCH.read_text()
     assert 'launch_parameter_file' in source and 'OnProcessExit' in source
+    assert 'layout_executables' in source
     assert set(PIPELINE) < set(NODES)
+
+
+def test_a_layout_names_the_executables_that_run_the_pipeline() -> None:
+    """pipeline (the default): one executable; separate: the five; anything else refused."""
+    assert DEFAULT_LAYOUT == 'pipeline' and set(LAYOUTS) == {'pipeline', 'separate'}
+    assert layout_executables('pipeline') == ('pipeline',)
+    assert layout_executables('separate') == PIPELINE
+    with pytest.raises(BadInputError, match="layout must be one of pipeline, separate, got 'x'"):
+        layout_executables('x')
