@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from cbf_safety.core.errors import BadInputError, ConfigError
+from cbf_safety.experiment.closed_loop import METHODS
 from cbf_safety.experiment.paths import default_out
 
 EXIT_OK = 0
@@ -69,8 +70,12 @@ def _progress_bar(description: str) -> tuple[Callable[[int, int], None], Callabl
 
 
 def _print_summary(summary: dict, out: Path) -> None:
-    print(f"γ = {summary['gamma']:g}: min distance {summary['min_distance_m'] * 1000:.1f} mm, "
-          f"collision samples {summary['collision_samples']}, "
+    method = ('SSM (ISO/TS 15066)' if summary.get('method') == 'ssm'
+              else f"γ = {summary['gamma']:g}")
+    at_rest = summary.get('collision_samples_at_rest', 0)
+    print(f"{method}: min distance {summary['min_distance_m'] * 1000:.1f} mm, "
+          f"collision samples {summary['collision_samples']}"
+          f"{f' ({at_rest} with the robot at rest)' if at_rest else ''}, "
           f"fallback cycles {summary['fallback_cycles']}, "
           f"path progress {summary['path_progress']:.2f}, "
           f"tracking RMSE {summary['tracking_rmse_m'] * 1000:.1f} mm, "
@@ -83,8 +88,12 @@ def _replay(args: argparse.Namespace) -> int:
     from cbf_safety.experiment.replay import build_config, run_replay
     if not args.bag.exists():
         raise BadInputError(f'bag not found: {args.bag}')
-    config = build_config(args.params, args.gamma, args.delay, not args.no_predictor)
+    config = build_config(args.params, args.gamma, args.delay, not args.no_predictor,
+                          args.method)
     out = args.out or default_out('replay', _bag_name(args.bag))
+    if args.realtime and args.method != 'cbf':
+        raise BadInputError('--method ssm runs offline only (the live nodes are the CBF '
+                            'filter); drop --realtime')
     if args.realtime:
         try:
             from cbf_safety.ros.live import run_live
@@ -203,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument('--gamma', type=_positive, help='CBF gain gamma [1/s]')
     replay.add_argument('--realtime', action='store_true',
                         help='go through the ROS nodes over DDS in real time')
+    replay.add_argument('--method', choices=METHODS, default='cbf',
+                        help='safety layer: the CBF filter (default) or ISO/TS 15066 speed '
+                             'and separation monitoring (ssm), the industrial baseline')
     layout_option(replay)
     replay.set_defaults(run=_replay)
 

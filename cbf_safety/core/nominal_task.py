@@ -109,7 +109,8 @@ class LineTask:
         return self.config.line_end - (phase - length) * self._direction, -self._direction
 
     def update(self, stamp_s: float, position: ArrayLike, rotation: ArrayLike,
-               linear_velocity: ArrayLike, angular_velocity: ArrayLike) -> np.ndarray:
+               linear_velocity: ArrayLike, angular_velocity: ArrayLike,
+               speed_scale: float = 1.0) -> np.ndarray:
         """Advance the reference to ``stamp_s`` and return u_des = (p̈_des, ω̇_des).
 
         Args:
@@ -118,6 +119,9 @@ class LineTask:
             rotation: (3, 3) flange orientation.
             linear_velocity: (3,) flange velocity, m/s.
             angular_velocity: (3,) flange angular velocity (world), rad/s.
+            speed_scale: at most this share of the task's speed, in [0, 1] (a speed
+                override, e.g. from speed and separation monitoring): lowered at once,
+                raised over ``ramp_time_s`` like the rate itself.
 
         Returns:
             (6,) desired flange acceleration [linear m/s²; angular rad/s²] of eq. (18).
@@ -128,7 +132,7 @@ class LineTask:
         offset = reference - position
         # Scalars with math, not 0-d numpy calls (norm as np.linalg.norm computes it).
         error = math.sqrt(offset.dot(offset))
-        allowed = min(max(2.0 - 2.0 * error / cfg.wait_error_m, 0.0), 1.0)
+        allowed = min(max(2.0 - 2.0 * error / cfg.wait_error_m, 0.0), 1.0, speed_scale)
         dt = max(stamp_s - self._last_stamp, 0.0) if self._last_stamp is not None else 0.0
         rate = min(allowed, self.rate + dt / cfg.ramp_time_s)  # slows at once, speeds up gently
         self.rate = rate

@@ -112,6 +112,9 @@ class SupervisorConfig:
             inputs refer to now but the robot still lags its commands by τ).
         follow_tolerance_rad: a measured position farther than this from the command the
             supervisor sent τ before it means the robot does not follow the commands, rad.
+        obstacle_rows: False: the obstacles are judged (age, confirmation, conflict) as
+            always, but the QP gets no rows for them; another safety layer keeps the
+            separation (the SSM baseline, :mod:`cbf_safety.core.separation_monitor`).
     """
 
     delay_s: float = 0.1
@@ -122,6 +125,7 @@ class SupervisorConfig:
     reanchor_tolerance_rad: float = 0.02
     robot_delay_s: float | None = None
     follow_tolerance_rad: float = 0.05
+    obstacle_rows: bool = True
 
     def __post_init__(self) -> None:
         fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
@@ -335,7 +339,7 @@ class CycleSupervisor:
             return self._brake(now_s, dt, 'uncertain', f'{", ".join(unconfirmed)}: position '
                                'known, motion not confirmed', self._points(obstacles),
                                reanchored)
-        used = self.obstacles_at(target)
+        used = self.obstacles_at(target) if self.config.obstacle_rows else ObstacleSet.empty()
         assert self.plan is not None
         if self._joint_nominal:
             assert self.joint_target is not None

@@ -30,6 +30,8 @@ from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
+from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
+                                                speed_scale)
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.validation import fields_nonnegative
@@ -40,6 +42,8 @@ DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mi
                           ('wrist', 0.10), ('flange', 0.08))
 
 STALE_CODE = STATUS_CODES['stale']
+METHODS = ('cbf', 'ssm')
+"""The safety layers the experiment compares (see :class:`ExperimentConfig`)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,13 @@ class ExperimentConfig:
         use_predictor: compensate the delay (Section VII-B); False is the ablation.
         predict_acceleration: extrapolate the obstacle with ½aτ² too (else constant velocity).
         obstacle_timeout_s: older obstacle estimates stop the robot, s.
+        method: the safety layer: ``cbf``, the filter of eq. (18) with the obstacle rows of
+            eq. (17); or ``ssm``, ISO/TS 15066 speed and separation monitoring: the same
+            filter without obstacle rows (joint limits, the supervisor's stale, unconfirmed
+            and conflict rules kept) and the line task's speed scaled by
+            :func:`~cbf_safety.core.separation_monitor.speed_scale` on the measured robot
+            and the newest tracker estimate.
+        ssm: the SSM parameters; None for :meth:`ssm_config`'s, from this robot's limits.
     """
 
     robot_description: str = ''
@@ -72,9 +83,28 @@ class ExperimentConfig:
     use_predictor: bool = True
     predict_acceleration: bool = True
     obstacle_timeout_s: float = 0.25
+    method: str = 'cbf'
+    ssm: SeparationMonitorConfig | None = None
 
     def __post_init__(self) -> None:
         fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
+        if self.method not in METHODS:
+            raise ConfigError(f'method must be one of {", ".join(METHODS)}, '
+                              f'got {self.method!r}')
+
+    def ssm_config(self) -> SeparationMonitorConfig:
+        """Return the SSM parameters: ``ssm``, else from the limits (ISO/TS 15066, README).
+
+        T_r = one mocap period (the tracker's ``period_s``) + one control period + τ;
+        T_s = q̇_max / q̈_max of the slowest-braking joint; C = 0 (the tracked point is
+        the body part, its sphere the obstacle radius); Z_d 2 cm, Z_r 1 cm.
+        """
+        if self.ssm is not None:
+            return self.ssm
+        v_max = float(np.min(self.filter.max_joint_velocity))
+        a_max = float(np.min(self.filter.max_joint_acceleration))
+        return SeparationMonitorConfig.from_limits(
+            self.delay_s, self.filter.period_s, self.tracker.period_s, v_max, a_max)
 
     def supervisor(self) -> SupervisorConfig:
         """Return the per-cycle supervisor's configuration.
@@ -84,7 +114,8 @@ class ExperimentConfig:
         """
         return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
                                 obstacle_timeout_s=self.obstacle_timeout_s,
-                                robot_delay_s=self.delay_s)
+                                robot_delay_s=self.delay_s,
+                                obstacle_rows=self.method == 'cbf')
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""
@@ -151,6 +182,7 @@ class ClosedLoopLog:
     control_point_names: list[str] = field(default_factory=list)
     rejected_samples: dict[str, int] = field(default_factory=dict)
     reanchored: int = 0           # re-anchorings of the command chain to the robot
+    speed_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (c,) SSM's s
 
     @property
     def cycles(self) -> int:
@@ -247,6 +279,9 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                                            log.u_des, log.reference, log.status, log.flange_cmd,
                                            log.flange_actual)
     filtered = (STATUS_CODES['optimal'], STATUS_CODES['relaxed'], STATUS_CODES['stop'])
+    ssm = config.ssm_config() if config.method == 'ssm' else None
+    scale = 1.0
+    speed_scale_log = log.speed_scale = np.ones(c)
 
     next_sample = 0
     published = -np.inf  # newest sample stamp the tracker has reported
@@ -296,10 +331,19 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 q_plan, v_plan = q_meas, v_meas
             plan_stamp = t + lookahead
             supervisor.on_plan(plan_stamp, q_plan, v_plan)
+            if ssm is not None:
+                scale = 1.0
+                if estimate is not None:
+                    now = robot.snapshot(q_meas, v_meas)
+                    separation, closing = pair_separations(
+                        now.positions, now.point_velocities(), radii - fcfg.obstacle_radius,
+                        estimate.position, [fcfg.obstacle_radius])
+                    scale = speed_scale(ssm, separation, closing)
+                speed_scale_log[i] = scale
             snap = robot.snapshot_reused(q_plan, v_plan)
             twist = snap.task_jacobian.dot(v_plan)
             u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],
-                                twist[3:])
+                                twist[3:], scale)
             supervisor.on_nominal(plan_stamp, u_des)
         reference_log[i] = task.reference()[0]
         u_des_log[i] = u_des
@@ -346,6 +390,16 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
     log.rejected_samples = dict(tracker.rejected)
     return log
+
+
+def collisions_at_rest(log: ClosedLoopLog) -> int:
+    """Cycles in contact while every joint was at rest (< 1 mrad/s), of ``collision_samples``.
+
+    The obstacle walked into a robot that had stopped: what SSM's protective stop allows,
+    and the only kind of contact it leaves.
+    """
+    contact = log.distance_actual.min(axis=1) < 0.0
+    return int(np.count_nonzero(contact & (np.abs(log.v_actual).max(axis=1) < 1e-3)))
 
 
 def summarize(log: ClosedLoopLog, gamma: float) -> dict:

@@ -9,6 +9,7 @@ message types, readable by ``ros2 bag``, the ``mcap`` tools and Foxglove — and
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -17,8 +18,8 @@ import numpy as np
 from cbf_safety.core.supervisor import STATUS_CODES, STATUS_LEVELS
 from cbf_safety.experiment.bag_io import (ObstacleRecording, ResultBagWriter,
                                           read_obstacle_recording)
-from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig, run_closed_loop,
-                                               summarize)
+from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig,
+                                               collisions_at_rest, run_closed_loop, summarize)
 from cbf_safety.experiment.parameters import (default_parameters, experiment_config,
                                               load_parameter_file)
 
@@ -44,10 +45,14 @@ TOPICS = {
 
 
 def build_config(params: Path | None, gamma: float | None, delay: float | None,
-                 use_predictor: bool) -> ExperimentConfig:
-    """Build the experiment from a parameter file (or the defaults) and overrides."""
+                 use_predictor: bool, method: str = 'cbf') -> ExperimentConfig:
+    """Build the experiment from a parameter file (or the defaults) and overrides.
+
+    ``method``: ``cbf`` or ``ssm`` (:data:`~cbf_safety.experiment.closed_loop.METHODS`).
+    """
     values = load_parameter_file(params) if params is not None else default_parameters()
-    return experiment_config(values, gamma=gamma, delay_s=delay, use_predictor=use_predictor)
+    config = experiment_config(values, gamma=gamma, delay_s=delay, use_predictor=use_predictor)
+    return replace(config, method=method) if method != config.method else config
 
 
 def run_replay(bag: Path, out: Path, config: ExperimentConfig,
@@ -60,7 +65,8 @@ def run_replay(bag: Path, out: Path, config: ExperimentConfig,
                           recording.positions, obstacle_name=name, progress=progress)
     summary = summarize(log, config.filter.gamma)
     summary.update({'bag': str(bag), 'delay_s': config.delay_s,
-                    'predictor': config.use_predictor,
+                    'predictor': config.use_predictor, 'method': config.method,
+                    'collision_samples_at_rest': collisions_at_rest(log),
                     'replay': 'offline', 'rejected_samples': log.rejected_samples})
     out.mkdir(parents=True, exist_ok=True)
     write_result_bag(out / 'result', log, recording, config, name)

@@ -11,7 +11,8 @@ import pytest
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.experiment.bag_io import read_obstacle_recording
 from cbf_safety.experiment.closed_loop import (STALE_CODE, STATUS_CODES, ClosedLoopLog,
-                                               ExperimentConfig, run_closed_loop, summarize)
+                                               ExperimentConfig, collisions_at_rest,
+                                               run_closed_loop, summarize)
 
 BAGS = Path(__file__).resolve().parents[2] / 'bags'
 CONFIG = ExperimentConfig()
@@ -192,3 +193,28 @@ def test_bad_input_raises() -> None:
         run_closed_loop(CONFIG, stamps, logs, positions)
     with pytest.raises(ConfigError, match='delay_s'):
         replace(CONFIG, delay_s=-0.1)
+
+
+def test_the_ssm_baseline_stops_for_the_person_and_the_cbf_gets_more_done() -> None:
+    """walk_around, ISO/TS 15066 SSM against the CBF filter, the same loop otherwise.
+
+    SSM scales the line task's speed down to a protective stop while the separation is under
+    S_p: the robot never touches the box while it moves (every contact is the box walking
+    into the stopped arm), it stops for most of the run and gets less done; the CBF filter
+    moves out of the way, with no contact at all, and covers more of the line.
+    """
+    recording = read_obstacle_recording(BAGS / 'walk_around')
+    runs = {}
+    for method in ('cbf', 'ssm'):
+        config = ExperimentConfig(method=method)
+        log = run_closed_loop(config, recording.stamps_s, recording.log_stamps_s,
+                              recording.positions, 'box')
+        runs[method] = (summarize(log, config.filter.gamma), log)
+    cbf, (ssm, ssm_log) = runs['cbf'][0], runs['ssm']
+    assert cbf['collision_samples'] == 0
+    assert ssm['collision_samples'] == collisions_at_rest(ssm_log)
+    assert 0.3 < float(np.mean(ssm_log.speed_scale == 0.0)) < 0.9  # stopped, not always
+    assert float(np.max(ssm_log.speed_scale)) == 1.0  # full speed where the box is far
+    assert cbf['path_progress'] > 1.5 * ssm['path_progress']
+    with pytest.raises(ConfigError, match="method must be one of cbf, ssm, got 'iso'"):
+        ExperimentConfig(method='iso')
