@@ -133,6 +133,26 @@ def _sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from cbf_safety.experiment.compare import method_label, run_compare
+    from cbf_safety.experiment.replay import build_config
+    for bag in args.bags:
+        if not bag.exists():
+            raise BadInputError(f'bag not found: {bag}')
+    config = build_config(args.params, None, args.delay, not args.no_predictor)
+    out = args.out or default_out('compare', _bag_name(args.bags[0]))
+    rows = run_compare(args.bags, out, config, args.gamma)
+    print(f"{'bag':<18} {'method':<11} {'min dist mm':>11} {'contacts':>8} {'at rest':>7} "
+          f"{'progress':>8} {'stopped':>7} {'speed m/s':>9}")
+    for r in rows:
+        print(f"{r['bag']:<18} {method_label(r):<11} {r['min_distance_m'] * 1000:>11.1f} "
+              f"{r['collision_samples']:>8d} {r['collision_samples_at_rest']:>7d} "
+              f"{r['path_progress']:>8.2f} {r['time_at_rest']:>7.0%} "
+              f"{r['mean_speed_m_s']:>9.3f}")
+    print(f'results in {out}/ (compare.csv, compare.png)')
+    return EXIT_OK
+
+
 def _paper(args: argparse.Namespace) -> int:
     from cbf_safety.paper import run_example
     out = args.out or default_out('paper', args.name)
@@ -223,6 +243,20 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument('--gamma', type=_positive, nargs='+', required=True,
                        help='the gamma values [1/s]')
     sweep.set_defaults(run=_sweep)
+
+    compare = sub.add_parser('compare', help='the CBF filter against ISO/TS 15066 SSM on '
+                             'the same bags (offline)')
+    compare.add_argument('bags', type=Path, nargs='+', metavar='BAG',
+                         help='rosbag2 folders or .mcap files')
+    compare.add_argument('--gamma', type=_positive, nargs='+', default=[1.0, 5.0, 10.0],
+                         help='the CBF gains gamma [1/s] (default: 1 5 10)')
+    compare.add_argument('--params', type=Path, help='ROS 2 parameter file '
+                         '(default: the code defaults = config/experiment.yaml)')
+    compare.add_argument('--delay', type=_nonnegative, help='command delay tau [s]')
+    compare.add_argument('--no-predictor', action='store_true',
+                         help='do not compensate the delay (the ablation)')
+    compare.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
+    compare.set_defaults(run=_compare)
 
     paper = sub.add_parser('paper', help="the paper's simulated examples")
     paper.add_argument('name', choices=sorted(EXAMPLES))
