@@ -218,8 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     layout_option(demo)
     demo.set_defaults(run=_demo)
 
-    def experiment_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
+    def experiment_options(p: argparse.ArgumentParser, many: bool = False) -> None:
+        if many:
+            p.add_argument('bags', type=Path, nargs='+', metavar='BAG',
+                           help='rosbag2 folders or .mcap files')
+        else:
+            p.add_argument('bag', type=Path, help='rosbag2 folder or .mcap file')
         p.add_argument('--params', type=Path, help='ROS 2 parameter file '
                        '(default: the code defaults = config/experiment.yaml)')
         p.add_argument('--delay', type=_nonnegative, help='command delay tau [s]')
@@ -246,16 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     compare = sub.add_parser('compare', help='the CBF filter against ISO/TS 15066 SSM on '
                              'the same bags (offline)')
-    compare.add_argument('bags', type=Path, nargs='+', metavar='BAG',
-                         help='rosbag2 folders or .mcap files')
+    experiment_options(compare, many=True)
     compare.add_argument('--gamma', type=_positive, nargs='+', default=[1.0, 5.0, 10.0],
                          help='the CBF gains gamma [1/s] (default: 1 5 10)')
-    compare.add_argument('--params', type=Path, help='ROS 2 parameter file '
-                         '(default: the code defaults = config/experiment.yaml)')
-    compare.add_argument('--delay', type=_nonnegative, help='command delay tau [s]')
-    compare.add_argument('--no-predictor', action='store_true',
-                         help='do not compensate the delay (the ablation)')
-    compare.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
     compare.set_defaults(run=_compare)
 
     paper = sub.add_parser('paper', help="the paper's simulated examples")
