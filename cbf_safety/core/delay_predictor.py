@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import all_finite
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,8 @@ class DelayPredictorConfig:
 
 
 def _finite(x: np.ndarray) -> bool:
-    """Tell whether every entry of a float array is finite (x·(x − x) is NaN otherwise).
-
-    Exact for any finite magnitude (the products are zeros), and a third of the cost of
-    ``np.isfinite(x).all()`` on a few numbers.
-    """
-    flat = x.reshape(-1)
-    return math.isfinite(flat.dot(flat - flat))
+    """Tell whether every entry of a float array is finite (:func:`all_finite`)."""
+    return all_finite(x)
 
 
 #: Longest obstacle extrapolation beyond the delay, s: the default obstacle timeout of the

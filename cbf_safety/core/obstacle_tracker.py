@@ -92,7 +92,7 @@ from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.obstacle_states import (CONFIRMED, CONFLICT, UNCONFIRMED, ObstacleStates,
                                              point_name)
 from cbf_safety.core.savitzky_golay import KinematicEstimate, SavitzkyGolayDifferentiator
-from cbf_safety.core.validation import fields_positive
+from cbf_safety.core.validation import all_finite, fields_positive
 
 REJECTION_REASONS = ('non_finite', 'out_of_workspace', 'jump', 'stamp_not_increasing',
                      'stamp_too_close', 'stamp_in_future')
@@ -275,8 +275,7 @@ class ObstacleTracker:
                now_s: float | None) -> str | None:
         """Why the sample ``p`` (a float array) is refused or a candidate; None: on the track."""
         cfg = self.config
-        # p·(p − p) is NaN unless every entry is finite (exact at any magnitude).
-        if p.shape != (3,) or not math.isfinite(p.dot(p - p)) \
+        if p.shape != (3,) or not all_finite(p) \
                 or not math.isfinite(stamp_s):
             return 'non_finite'
         # |p| as np.linalg.norm computes it for a vector (sqrt of p·p), without its overhead.

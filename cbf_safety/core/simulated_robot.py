@@ -23,18 +23,14 @@ from numpy.typing import ArrayLike
 import scipy.linalg
 
 from cbf_safety.core.errors import ConfigError
+from cbf_safety.core.validation import all_finite
 
 _STAMP_TOLERANCE_S = 1e-9  # float rounding of t − τ must not hide a command due exactly then
 
 
 def _finite(x: np.ndarray) -> bool:
-    """Tell whether every entry of a float array is finite (x·(x − x) is NaN otherwise).
-
-    Exact for any finite magnitude (the products are zeros), and a third of the cost of
-    ``np.isfinite(x).all()`` on a few numbers.
-    """
-    flat = x.reshape(-1)
-    return math.isfinite(flat.dot(flat - flat))
+    """Tell whether every entry of a float array is finite (:func:`all_finite`)."""
+    return all_finite(x)
 
 
 def _vector(value: ArrayLike, n: int, name: str, copy: bool = True) -> np.ndarray:
