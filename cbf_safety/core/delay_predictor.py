@@ -67,11 +67,6 @@ class DelayPredictorConfig:
                               f'got {self.max_horizon_s!r}')
 
 
-def _finite(x: np.ndarray) -> bool:
-    """Tell whether every entry of a float array is finite (:func:`all_finite`)."""
-    return all_finite(x)
-
-
 #: Longest obstacle extrapolation beyond the delay, s: the default obstacle timeout of the
 #: safety filter (older predictions stop the robot anyway).
 EXTRA_HORIZON_S = 0.25
@@ -229,7 +224,7 @@ class DelayPredictor:
         if not (p.shape == v.shape == a.shape):
             raise ValueError(f'position, velocity and acceleration shapes differ: '
                              f'{p.shape}, {v.shape}, {a.shape}')
-        if not (_finite(p) and _finite(v) and _finite(a)
+        if not (all_finite(p) and all_finite(v) and all_finite(a)
                 and math.isfinite(stamp_s) and math.isfinite(target_stamp_s)):
             raise ValueError('obstacle estimate or stamps have a non-finite value')
         h = min(max(float(target_stamp_s) - float(stamp_s), 0.0), self._config.max_horizon_s)
@@ -241,7 +236,7 @@ class DelayPredictor:
         x = np.asarray(value, dtype=float)
         if x.shape != (self._n,):
             raise ValueError(f'{name} must have shape ({self._n},), got {x.shape}')
-        if not _finite(x):
+        if not all_finite(x):
             raise ValueError(f'{name} has a non-finite entry: {x}')
         return x
 

@@ -275,8 +275,7 @@ class ObstacleTracker:
                now_s: float | None) -> str | None:
         """Why the sample ``p`` (a float array) is refused or a candidate; None: on the track."""
         cfg = self.config
-        if p.shape != (3,) or not all_finite(p) \
-                or not math.isfinite(stamp_s):
+        if p.shape != (3,) or not all_finite(p) or not math.isfinite(stamp_s):
             return 'non_finite'
         # |p| as np.linalg.norm computes it for a vector (sqrt of p·p), without its overhead.
         if math.sqrt(p.dot(p)) > cfg.workspace_radius_m:

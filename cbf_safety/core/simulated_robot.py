@@ -28,16 +28,11 @@ from cbf_safety.core.validation import all_finite
 _STAMP_TOLERANCE_S = 1e-9  # float rounding of t − τ must not hide a command due exactly then
 
 
-def _finite(x: np.ndarray) -> bool:
-    """Tell whether every entry of a float array is finite (:func:`all_finite`)."""
-    return all_finite(x)
-
-
 def _vector(value: ArrayLike, n: int, name: str, copy: bool = True) -> np.ndarray:
     x = np.array(value, dtype=float) if copy else np.asarray(value, dtype=float)
     if x.shape != (n,):
         raise ValueError(f'{name} must have shape ({n},), got {x.shape}')
-    if not _finite(x):
+    if not all_finite(x):
         raise ValueError(f'{name} has a non-finite entry: {x}')
     return x
 
