@@ -65,7 +65,6 @@ import numpy as np
 from cbf_safety.bench.timing_probe import LiveSamples, TimingSubscriber
 from cbf_safety.experiment.paths import bundled_bag
 from cbf_safety.experiment.statistics import spread
-from cbf_safety.ros.experiment_run import PIPELINE
 from cbf_safety.ros.launcher import NodeProcesses
 
 RATES_HZ = (125.0, 500.0, 1000.0)
@@ -192,7 +191,8 @@ def _domain(rate_hz: float) -> int:
 
 
 LAYOUTS = ('separate', 'pipeline')
-"""How the hot path's nodes run: each its own process, or all in one ``pipeline`` process."""
+"""The layouts measured, in this order (:data:`cbf_safety.ros.experiment_run.LAYOUTS`):
+each node its own process, or all in one ``pipeline`` process."""
 
 
 def bench_live(rate_hz: float, seconds: float, out: Path | None = None,
@@ -238,12 +238,10 @@ def _measure(rate_hz: float, seconds: float, out: Path, bag: Path,
              state_rate_hz: float | None, layout: str, executor: str | None
              ) -> dict[str, Any]:
     from cbf_safety.experiment.parameters import write_parameter_file
-    from cbf_safety.ros.experiment_run import run_parameters
+    from cbf_safety.ros.experiment_run import layout_executables, run_parameters
     from cbf_safety.ros.live import StopSignals, wait_until_started
     from cbf_safety.ros.spinning import executor_choice
-    if layout not in LAYOUTS:
-        raise ValueError(f'layout must be one of {", ".join(LAYOUTS)}, got {layout!r}')
-    processes_run = PIPELINE if layout == 'separate' else ('pipeline',)
+    processes_run = layout_executables(layout)
     load_before = [round(x, 2) for x in os.getloadavg()]
     values, _ = run_parameters(bag, None)
     values['safety_filter']['rate'] = float(rate_hz)

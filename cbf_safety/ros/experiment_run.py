@@ -25,9 +25,8 @@ PIPELINE = ('robot_driver_sim', 'obstacle_tracker', 'delay_predictor', 'nominal_
 """The nodes of Fig. 11, in the order they are started (the player comes last)."""
 LAYOUTS = ('pipeline', 'separate')
 """How the nodes of :data:`PIPELINE` run: all five in the ``pipeline`` executable (one
-process, one executor; the default: at 125 Hz it met the bench's targets with 0.59 cores
-where five processes took 1.02 cores and missed the latency target), or each its own
-process."""
+process, one executor; the default, as it takes fewer cores at a lower latency: README,
+Performance), or each its own process."""
 DEFAULT_LAYOUT = 'pipeline'
 
 
