@@ -214,6 +214,11 @@ class ObstacleRecording:
         """Time from the first to the last header stamp, s."""
         return float(self.stamps_s[-1] - self.stamps_s[0])
 
+    @property
+    def obstacle_name(self) -> str:
+        """The tracked obstacle's name: the topic's last part (``/vicon/box/box``: ``box``)."""
+        return self.topic.strip('/').split('/')[-1] or 'obstacle'
+
     def __len__(self) -> int:
         return int(self.stamps_s.shape[0])
 

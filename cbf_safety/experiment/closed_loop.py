@@ -44,6 +44,8 @@ DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mi
 STALE_CODE = STATUS_CODES['stale']
 METHODS = ('cbf', 'ssm')
 """The safety layers the experiment compares (see :class:`ExperimentConfig`)."""
+AT_REST_RAD_S = 1e-3
+"""Every joint slower than this: the robot counts as at rest, rad/s."""
 
 
 @dataclass(frozen=True)
@@ -257,7 +259,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         estimate_stamp=np.full(c, np.nan), line_deviation=np.zeros(c),
         joint_names=list(robot.joint_names),
         control_point_names=[p.name for p in robot.control_points])
-    radii = np.array([p.radius for p in robot.control_points]) + fcfg.obstacle_radius
+    point_radii = np.array([p.radius for p in robot.control_points])
+    radii = point_radii + fcfg.obstacle_radius
 
     # The samples in the order they are received, as Python floats (no numpy scalars per
     # cycle); the cycle times likewise (the same doubles).
@@ -336,7 +339,7 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 if estimate is not None:
                     now = robot.snapshot(q_meas, v_meas)
                     separation, closing = pair_separations(
-                        now.positions, now.point_velocities(), radii - fcfg.obstacle_radius,
+                        now.positions, now.point_velocities(), point_radii,
                         estimate.position, [fcfg.obstacle_radius])
                     scale = speed_scale(ssm, separation, closing)
                 speed_scale_log[i] = scale
@@ -392,14 +395,19 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     return log
 
 
+def at_rest(log: ClosedLoopLog) -> np.ndarray:
+    """(c,) True where every joint of the robot moved slower than ``AT_REST_RAD_S``."""
+    return np.abs(log.v_actual).max(axis=1) < AT_REST_RAD_S
+
+
 def collisions_at_rest(log: ClosedLoopLog) -> int:
-    """Cycles in contact while every joint was at rest (< 1 mrad/s), of ``collision_samples``.
+    """Cycles in contact while the robot was :func:`at_rest`, of ``collision_samples``.
 
     The obstacle walked into a robot that had stopped: what SSM's protective stop allows,
     and the only kind of contact it leaves.
     """
     contact = log.distance_actual.min(axis=1) < 0.0
-    return int(np.count_nonzero(contact & (np.abs(log.v_actual).max(axis=1) < 1e-3)))
+    return int(np.count_nonzero(contact & at_rest(log)))
 
 
 def summarize(log: ClosedLoopLog, gamma: float) -> dict:

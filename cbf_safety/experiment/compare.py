@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cbf_safety.experiment.bag_io import read_obstacle_recording
-from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig,
+from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig, at_rest,
                                                collisions_at_rest, run_closed_loop, summarize)
 from cbf_safety.plotting import new_figure, save
 
@@ -34,8 +34,6 @@ COLUMNS = ('bag', 'method', 'gamma', 'min_distance_m', 'collision_samples',
            'collision_samples_at_rest', 'path_progress', 'time_at_rest', 'mean_speed_m_s',
            'duration_s')
 """compare.csv's columns (``gamma`` empty for SSM)."""
-AT_REST_RAD_S = 1e-3
-"""Every joint slower than this counts as at rest, rad/s."""
 
 
 def run_metrics(log: ClosedLoopLog, config: ExperimentConfig) -> dict[str, Any]:
@@ -50,7 +48,7 @@ def run_metrics(log: ClosedLoopLog, config: ExperimentConfig) -> dict[str, Any]:
         'collision_samples': summary['collision_samples'],
         'collision_samples_at_rest': collisions_at_rest(log),
         'path_progress': summary['path_progress'],
-        'time_at_rest': float(np.mean(np.abs(log.v_actual).max(axis=1) < AT_REST_RAD_S)),
+        'time_at_rest': float(np.mean(at_rest(log))),
         'mean_speed_m_s': path / duration if duration > 0 else 0.0,
         'duration_s': duration,
     }
@@ -59,11 +57,9 @@ def run_metrics(log: ClosedLoopLog, config: ExperimentConfig) -> dict[str, Any]:
 def run_compare(bags: Sequence[Path], out: Path, config: ExperimentConfig,
                 gammas: Sequence[float], show_progress: bool = True) -> list[dict[str, Any]]:
     """Replay every bag with the CBF filter at each γ and with SSM; write the CSV and PNG."""
-    runs = [(bag, replace(config, method='cbf', filter=replace(config.filter,
-                                                               gamma=float(gamma))))
-            for bag in bags for gamma in gammas]
-    runs += [(bag, replace(config, method='ssm')) for bag in bags]
-    runs.sort(key=lambda run: list(bags).index(run[0]))
+    methods = [replace(config, method='cbf', filter=replace(config.filter, gamma=float(g)))
+               for g in gammas] + [replace(config, method='ssm')]
+    runs = [(bag, method) for bag in bags for method in methods]  # by bag, SSM last
     rows: list[dict[str, Any]] = []
     recordings = {bag: read_obstacle_recording(bag) for bag in bags}  # bad bags refused first
     with tqdm(total=len(runs), unit='run', disable=not show_progress, desc='compare') as bar:
@@ -72,9 +68,8 @@ def run_compare(bags: Sequence[Path], out: Path, config: ExperimentConfig,
                      else 'ssm')
             bar.set_postfix_str(f'{Path(bag).name} {label}')
             recording = recordings[bag]
-            name = recording.topic.strip('/').split('/')[-1] or 'obstacle'
             log = run_closed_loop(run_config, recording.stamps_s, recording.log_stamps_s,
-                                  recording.positions, obstacle_name=name)
+                                  recording.positions, obstacle_name=recording.obstacle_name)
             rows.append({'bag': Path(bag).name, **run_metrics(log, run_config)})
             bar.update(1)
     out.mkdir(parents=True, exist_ok=True)
@@ -103,18 +98,16 @@ def plot_compare(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     figure, axes = new_figure(11.0, 7.0, 2, 2)
     width = 0.8 / max(len(methods), 1)
     x = np.arange(len(bags))
+    by_run = {(row['bag'], method_label(row)): row for row in rows}
     for panel, (key, label, factor) in zip(axes.ravel(), panels):
         for k, method in enumerate(methods):
-            values = [next((r[key] * factor for r in rows
-                            if r['bag'] == bag and method_label(r) == method), np.nan)
-                      for bag in bags]
+            runs = [by_run.get((bag, method)) for bag in bags]
+            values = [np.nan if r is None else r[key] * factor for r in runs]
             colour = 'tab:red' if method == 'SSM' else f'C{k}'
             bars = panel.bar(x + (k - (len(methods) - 1) / 2) * width, values, width,
                              label=method, color=colour)
             if key == 'min_distance_m':
-                contacts = [next((r['collision_samples'] for r in rows
-                                  if r['bag'] == bag and method_label(r) == method), 0)
-                            for bag in bags]
+                contacts = [0 if r is None else r['collision_samples'] for r in runs]
                 for bar, count in zip(bars, contacts):
                     if count:
                         panel.annotate(f'{count}\ncontacts', (bar.get_x() + bar.get_width() / 2,

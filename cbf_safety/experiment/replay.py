@@ -60,7 +60,7 @@ def run_replay(bag: Path, out: Path, config: ExperimentConfig,
                ) -> tuple[dict[str, Any], ClosedLoopLog, ObstacleRecording]:
     """Replay one bag offline; write OUT/result/ and OUT/summary.json; return the summary."""
     recording = read_obstacle_recording(bag)
-    name = recording.topic.strip('/').split('/')[-1] or 'obstacle'
+    name = recording.obstacle_name
     log = run_closed_loop(config, recording.stamps_s, recording.log_stamps_s,
                           recording.positions, obstacle_name=name, progress=progress)
     summary = summarize(log, config.filter.gamma)
