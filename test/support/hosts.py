@@ -58,8 +58,6 @@ class Hosts:
         name = name or f'cbf{os.getpid() % 100000}'
         self.a, self.b = f'{name}a', f'{name}b'
         self.link = {self.a: f'{name}a0', self.b: f'{name}b0'}
-        self.address = {self.a: SUBNET.format(1).split('/')[0],
-                        self.b: SUBNET.format(2).split('/')[0]}
         self._made: list[str] = []
 
     def __enter__(self) -> Hosts:
