@@ -128,7 +128,9 @@ class ObstacleBarrier:
     """Eq. (17) of every control point against every tracked obstacle point (the person).
 
     d is the surface distance of a control-point sphere to an obstacle sphere, the radii
-    including the filter's safety margin; see
+    including the filter's safety margin. An obstacle point with its own radius
+    (``ObstacleSet.radii``: a torso, a hand) counts with the larger of that radius and
+    ``obstacle_radius_m``, the config's, which is thus a floor; see
     :class:`~cbf_safety.core.barriers.DistanceVelocityBarrier` for d̈ and the escape rows.
     Row r = j·k + i for obstacle j and control point i. The per-pair radii are built once per
     obstacle count and cached.
@@ -138,11 +140,14 @@ class ObstacleBarrier:
         radii_m: (k,) per control point: its radius + the obstacle radius + the safety
             margin, m.
         name: label of the barrier.
+        obstacle_radius_m: the obstacle radius included in ``radii_m``, m: a point with a
+            larger radius of its own adds the difference.
     """
 
     a_max: float
     radii_m: np.ndarray
     name: str = 'obstacles'
+    obstacle_radius_m: float = 0.0
     _cache: dict[int, DistanceVelocityBarrier] = field(
         default_factory=dict, init=False, repr=False)
 
@@ -159,7 +164,8 @@ class ObstacleBarrier:
     def from_config(cls, robot: RobotModel, config: ArmSafetyFilterConfig) -> ObstacleBarrier:
         """Build the filter's obstacle barrier: radii = point + obstacle radius + margin."""
         return cls(config.a_max,
-                   _point_radii(robot) + config.obstacle_radius + config.safety_margin)
+                   _point_radii(robot) + config.obstacle_radius + config.safety_margin,
+                   obstacle_radius_m=float(config.obstacle_radius))
 
     def bind(self, robot: RobotModel, config: ArmSafetyFilterConfig) -> ObstacleBarrier:
         """Return the barrier of :meth:`from_config`, with this barrier's name."""
@@ -184,7 +190,19 @@ class ObstacleBarrier:
             snapshot.positions, snapshot.point_velocities(), snapshot.jacobians,
             snapshot.jdot_qdot, np.asarray(obstacles.positions, dtype=float),
             np.asarray(obstacles.velocities, dtype=float),
-            np.asarray(obstacles.accelerations, dtype=float))
+            np.asarray(obstacles.accelerations, dtype=float),
+            self.extra_radii(obstacles))
+
+    def extra_radii(self, obstacles: ObstacleSet) -> np.ndarray | None:
+        """Return (N,) how much each point's own radius exceeds ``obstacle_radius_m``, m.
+
+        None when the points carry no radii (or none exceeds it): ``radii_m`` says all.
+        """
+        radii = obstacles.radii
+        if radii is None:
+            return None
+        extra = np.asarray(radii, dtype=float) - self.obstacle_radius_m
+        return np.maximum(extra, 0.0) if np.logical_or.reduce(extra > 0.0, None) else None
 
 
 class _CellBarrier:

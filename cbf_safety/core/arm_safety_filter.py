@@ -49,11 +49,16 @@ NO_CELL_BARRIERS: Mapping[str, np.ndarray] = MappingProxyType({})
 
 @dataclass(frozen=True)
 class ObstacleSet:
-    """Obstacle points (positions, velocities, accelerations), all (N, 3), SI, world frame."""
+    """Obstacle points (positions, velocities, accelerations), all (N, 3), SI, world frame.
+
+    ``radii``: (N,) each point's sphere radius, m, or None: every point has the filter's
+    ``obstacle_radius`` (which is also the floor of a given radius).
+    """
 
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
+    radii: np.ndarray | None = None
 
     @staticmethod
     def empty() -> 'ObstacleSet':

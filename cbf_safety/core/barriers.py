@@ -250,7 +250,8 @@ class DistanceVelocityBarrier:
     def pair_rows(self, positions: np.ndarray, velocities: np.ndarray, jacobians: np.ndarray,
                   jdot_qdot: np.ndarray, obstacle_positions: np.ndarray,
                   obstacle_velocities: np.ndarray,
-                  obstacle_accelerations: np.ndarray | None = None) -> BarrierRows:
+                  obstacle_accelerations: np.ndarray | None = None,
+                  obstacle_radii_m: np.ndarray | None = None) -> BarrierRows:
         """Return the rows of every pair of k points and N obstacles, row r = j·k + i.
 
         The same rows as :meth:`rows` on the points tiled N times and the obstacles each
@@ -266,6 +267,8 @@ class DistanceVelocityBarrier:
             obstacle_positions: (N, 3) obstacle centres, m.
             obstacle_velocities: (N, 3) m/s.
             obstacle_accelerations: (N, 3) m/s²; None for zero.
+            obstacle_radii_m: (N,) radius of each obstacle added to ``radius_m`` for its k
+                rows, m; None for none (``radius_m`` then holds the obstacle's radius).
         """
         k, count = positions.shape[0], obstacle_positions.shape[0]
         # Component-major arrays (quantity, x/y/z, N, k): a dot product over x, y, z is then
@@ -304,6 +307,8 @@ class DistanceVelocityBarrier:
         if isinstance(radius, np.ndarray) and radius.size == k * count:
             radius = radius.reshape(count, k)
         d = rho - radius
+        if obstacle_radii_m is not None:
+            d -= obstacle_radii_m.reshape(count, 1)
         n = jacobians.shape[2]
         # n̂ᵀJ of every pair as k stacked (N, 3) @ (3, n) products, then in row order j·k + i.
         d_ddot_gain = np.matmul(normal.transpose(2, 1, 0), jacobians).transpose(

@@ -62,6 +62,9 @@ class ObstacleStates:
             (the motion-capture sample's time), s; None when these are the estimates
             themselves (``stamp_s`` is then that time). A prediction stamped now + τ says
             nothing of how old its data are: the supervisor judges this stamp.
+        radii: (k,) each point's sphere radius, m (a torso, a hand: the tracker's input
+            radii); None: the safety filter's ``obstacle_radius`` for every point. The
+            filter keeps at least its ``obstacle_radius`` for any point.
     """
 
     stamp_s: float
@@ -70,6 +73,7 @@ class ObstacleStates:
     velocities: np.ndarray
     accelerations: np.ndarray
     measured_s: float | None = None
+    radii: np.ndarray | None = None
 
     @property
     def source_stamp_s(self) -> float:

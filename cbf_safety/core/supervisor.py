@@ -259,7 +259,8 @@ class CycleSupervisor:
                           'measured': states.measured_s, 'names': list(states.names),
                           'p': np.asarray(states.positions, dtype=float).tolist(),
                           'v': np.asarray(states.velocities, dtype=float).tolist(),
-                          'a': np.asarray(states.accelerations, dtype=float).tolist()})
+                          'a': np.asarray(states.accelerations, dtype=float).tolist(),
+                          'r': None if states.radii is None else _floats(states.radii)})
         self.obstacles = states
 
     def on_nominal(self, stamp_s: float, u_des: ArrayLike) -> None:
@@ -493,15 +494,18 @@ class CycleSupervisor:
         if age <= self.config.carry_limit_s:
             return ObstacleSet(*self._carry.predict_obstacle(
                 obstacles.stamp_s, obstacles.positions, obstacles.velocities,
-                obstacles.accelerations, target))
+                obstacles.accelerations, target), obstacles.radii)
         held, velocity = obstacles.positions, obstacles.velocities
         rest = np.zeros_like(held)
+        radii = obstacles.radii
         return ObstacleSet(np.vstack([held, held + velocity * age]),
-                           np.vstack([rest, velocity]), np.vstack([rest, rest]))
+                           np.vstack([rest, velocity]), np.vstack([rest, rest]),
+                           None if radii is None else np.concatenate([radii, radii]))
 
     @staticmethod
     def _points(obstacles: ObstacleStates) -> ObstacleSet:
-        return ObstacleSet(obstacles.positions, obstacles.velocities, obstacles.accelerations)
+        return ObstacleSet(obstacles.positions, obstacles.velocities, obstacles.accelerations,
+                           obstacles.radii)
 
 
 @dataclass
@@ -573,10 +577,11 @@ def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSuperviso
             supervisor.on_measured(record['stamp'], record['q'])
         elif kind == 'obstacles':
             k = len(record['names'])
+            radii = record.get('r')
             supervisor.on_obstacles(ObstacleStates(
                 record['stamp'], list(record['names']),
                 *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva'),
-                record.get('measured')))
+                record.get('measured'), None if radii is None else np.array(radii, dtype=float)))
         elif kind == 'nominal':
             supervisor.on_nominal(record['stamp'], record['u'])
         elif kind == 'joint_target':
