@@ -89,11 +89,14 @@ def _replay(args: argparse.Namespace) -> int:
     if not args.bag.exists():
         raise BadInputError(f'bag not found: {args.bag}')
     config = build_config(args.params, args.gamma, args.delay, not args.no_predictor,
-                          args.method)
+                          args.method, args.inputs)
     out = args.out or default_out('replay', _bag_name(args.bag))
     if args.realtime and args.method != 'cbf':
         raise BadInputError('--method ssm runs offline only (the live nodes are the CBF '
                             'filter); drop --realtime')
+    if args.realtime and args.inputs:
+        raise BadInputError('--inputs is for the offline replay; live, the bag plays all its '
+                            'topics and the tracker\'s parameters choose (--params)')
     if args.realtime:
         try:
             from cbf_safety.ros.live import run_live
@@ -120,13 +123,17 @@ def _sweep(args: argparse.Namespace) -> int:
     from cbf_safety.experiment.sweep import run_sweep
     if not args.bag.exists():
         raise BadInputError(f'bag not found: {args.bag}')
-    config = build_config(args.params, None, args.delay, not args.no_predictor)
+    config = build_config(args.params, None, args.delay, not args.no_predictor, args.method,
+                          args.inputs)
+    if args.method == 'ssm':
+        print('note: SSM has no gamma; each gamma of the sweep gives the same SSM run')
     out = args.out or default_out('sweep', _bag_name(args.bag))
     summaries = run_sweep(args.bag, out, args.gamma, config)
     print(f"{'gamma':>6} {'min dist mm':>11} {'min h':>8} {'collisions':>10} "
           f"{'fallbacks':>9} {'progress':>8} {'rmse mm':>7}")
     for s in summaries:
-        print(f"{s['gamma']:>6g} {s['min_distance_m'] * 1000:>11.1f} {s['min_barrier']:>8.4f} "
+        h = 'n/a' if s['min_barrier'] is None else f"{s['min_barrier']:.4f}"
+        print(f"{s['gamma']:>6g} {s['min_distance_m'] * 1000:>11.1f} {h:>8} "
               f"{s['collision_samples']:>10d} {s['fallback_cycles']:>9d} "
               f"{s['path_progress']:>8.2f} {s['tracking_rmse_m'] * 1000:>7.1f}")
     print(f'results in {out}/ (summary.csv, barrier.png, trajectory.png, gamma_<G>/)')
@@ -139,7 +146,8 @@ def _compare(args: argparse.Namespace) -> int:
     for bag in args.bags:
         if not bag.exists():
             raise BadInputError(f'bag not found: {bag}')
-    config = build_config(args.params, None, args.delay, not args.no_predictor)
+    config = build_config(args.params, None, args.delay, not args.no_predictor,
+                          inputs=args.inputs)
     out = args.out or default_out('compare', _bag_name(args.bags[0]))
     rows = run_compare(args.bags, out, config, args.gamma)
     print(f"{'bag':<18} {'method':<11} {'min dist mm':>11} {'contacts':>8} {'at rest':>7} "
@@ -230,15 +238,21 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument('--no-predictor', action='store_true',
                        help='do not compensate the delay (the ablation)')
         p.add_argument('--out', type=Path, help='output folder (default: a new one in runs/)')
+        p.add_argument('--inputs', nargs='+', metavar='TOPIC',
+                       help='the bag topics that are obstacle inputs (default: every '
+                            'TransformStamped, PoseArray and MarkerArray topic)')
+
+    def method_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument('--method', choices=METHODS, default='cbf',
+                       help='safety layer: the CBF filter (default) or ISO/TS 15066 speed '
+                            'and separation monitoring (ssm), the industrial baseline')
 
     replay = sub.add_parser('replay', help='run the pipeline on a recorded bag')
     experiment_options(replay)
     replay.add_argument('--gamma', type=_positive, help='CBF gain gamma [1/s]')
     replay.add_argument('--realtime', action='store_true',
                         help='go through the ROS nodes over DDS in real time')
-    replay.add_argument('--method', choices=METHODS, default='cbf',
-                        help='safety layer: the CBF filter (default) or ISO/TS 15066 speed '
-                             'and separation monitoring (ssm), the industrial baseline')
+    method_option(replay)
     layout_option(replay)
     replay.set_defaults(run=_replay)
 
@@ -246,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment_options(sweep)
     sweep.add_argument('--gamma', type=_positive, nargs='+', required=True,
                        help='the gamma values [1/s]')
+    method_option(sweep)
     sweep.set_defaults(run=_sweep)
 
     compare = sub.add_parser('compare', help='the CBF filter against ISO/TS 15066 SSM on '

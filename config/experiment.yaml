@@ -11,6 +11,12 @@
 obstacle_tracker:
   ros__parameters:
     input_topics: ['/vicon/box/box']   # vicon_bridge: TransformStamped, world frame, metres
+    input_radii: [0.05]       # [m] one, or one per input_topics (the box corner)
+    pose_array_topics: ['']   # PoseArray body keypoints (e.g. /poses), [''] = none
+    pose_array_radii: [0.12, 0.2, 0.07, 0.07, 0.08, 0.08]  # [m] per keypoint: head, torso,
+                              # elbows, hands (bags/person_*); beyond the list: the largest
+    marker_array_topics: ['']  # MarkerArray body tracks (id = body*100 + joint), [''] = none
+    marker_array_radii: [0.1]  # [m] per joint index (id % 100); beyond the list: the largest
     window: 13                # Savitzky-Golay window [samples] (0.13 s at 100 Hz)
     polyorder: 2
     sample_period: 0.01       # mocap at 100 Hz, as in the paper

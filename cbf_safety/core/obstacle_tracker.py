@@ -84,6 +84,7 @@ from __future__ import annotations
 from collections import Counter
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -176,6 +177,7 @@ class _Obstacle:
     candidates: list[_Sample] = field(default_factory=list)  # not in a stream, newest last
     stream: list[_Sample] = field(default_factory=list)  # the conflicting stream
     publishers: int = 1
+    radius_m: float = 0.0
 
     @property
     def last(self) -> tuple[float, np.ndarray] | None:
@@ -196,12 +198,18 @@ class ObstacleTracker:
             (the sample was accepted or became a candidate).
     """
 
-    def __init__(self, config: ObstacleTrackerConfig, names: list[str]) -> None:
-        if not names or len(set(names)) != len(names):
+    def __init__(self, config: ObstacleTrackerConfig, names: Sequence[str] = (),
+                 radii_m: Sequence[float] | None = None) -> None:
+        names = list(names)
+        if len(set(names)) != len(names) or not all(names):
             raise ConfigError(f'obstacle names must be unique and non-empty, got {names!r}')
+        if radii_m is not None and len(radii_m) != len(names):
+            raise ConfigError(f'{len(radii_m)} radii for {len(names)} obstacle names')
         self.config = config
-        self.names = list(names)
-        self._obstacles = {name: _Obstacle(self._new_filter()) for name in names}
+        self.names: list[str] = []
+        self._obstacles: dict[str, _Obstacle] = {}
+        for i, name in enumerate(names):
+            self.add_point(name, 0.0 if radii_m is None else radii_m[i])
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
         self.reacquisitions = 0
@@ -209,6 +217,44 @@ class ObstacleTracker:
         self.publisher_conflicts = 0
         self.dismissed = 0
         self.reported = False
+
+    def add_point(self, name: str, radius_m: float = 0.0) -> None:
+        """Track one more obstacle point (a keypoint that appeared); known: set its radius.
+
+        ``radius_m``: the point's sphere radius, m (0: the safety filter's
+        ``obstacle_radius``, which is also the floor of any radius).
+        """
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f'an obstacle point needs a non-empty name, got {name!r}')
+        radius = float(radius_m)
+        if not math.isfinite(radius) or radius < 0.0:
+            raise ConfigError(f'obstacle {name!r}: radius must be finite and >= 0 [m], '
+                              f'got {radius_m!r}')
+        obstacle = self._obstacles.get(name)
+        if obstacle is None:
+            self._obstacles[name] = _Obstacle(self._new_filter(), radius_m=radius)
+            self.names.append(name)
+        else:
+            obstacle.radius_m = radius
+
+    def forget(self, now_s: float, after_s: float) -> list[str]:
+        """Stop tracking the points of which nothing came for ``after_s``; return their names.
+
+        A body tracker names each body's joints anew (marker ids body·100 + joint): without
+        this, every body that ever passed would stay in the report loop.
+        """
+        gone = []
+        for name in self.names:
+            obstacle = self._obstacles[name]
+            stamps = [obstacle.track[-1][0]] if obstacle.track else []
+            stamps += [c.stamp_s for c in obstacle.candidates[-1:]]
+            stamps += [c.stamp_s for c in obstacle.stream[-1:]]
+            if not stamps or now_s - max(stamps) > after_s:
+                gone.append(name)
+        for name in gone:
+            del self._obstacles[name]
+            self.names.remove(name)
+        return gone
 
     def _new_filter(self) -> SavitzkyGolayDifferentiator:
         cfg = self.config
@@ -448,23 +494,24 @@ class ObstacleTracker:
         acceleration is kept). With no fresh point the report is empty, stamped ``now_s``.
         """
         stale = self.config.stale_timeout_s
-        points: list[tuple[str, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        points: list[tuple[str, float, np.ndarray, np.ndarray, np.ndarray, float]] = []
         zero = np.zeros(3)
         for name in self.names:
             obstacle = self._obstacles[name]
             several = obstacle.publishers > 1
+            radius = obstacle.radius_m
             last = obstacle.last
             if last is not None and not now_s - last[0] > stale:
                 stamp, p, v, a = self._kinematics(obstacle)
                 status = UNCONFIRMED if obstacle.track_samples < self.config.confirm_samples \
                     else CONFIRMED
                 points.append((point_name(name, CONFLICT if several else status),
-                               stamp, p, v, a))
+                               stamp, p, v, a, radius))
             pending = [c for c in obstacle.candidates if not c.dismissed] \
                 if obstacle.candidates else None
             if pending and not now_s - pending[-1].stamp_s > stale:
                 points.append((point_name(name, CONFLICT if several else UNCONFIRMED),
-                               pending[-1].stamp_s, pending[-1].position, zero, zero))
+                               pending[-1].stamp_s, pending[-1].position, zero, zero, radius))
             if obstacle.stream and not now_s - obstacle.stream[-1].stamp_s > stale:
                 # The other stream moves as its samples say (a line fit): a person it
                 # carries, walking into the arm, must be kept clear of with that motion.
@@ -472,22 +519,25 @@ class ObstacleTracker:
                 p = np.array([c.position for c in obstacle.stream])
                 position, velocity, _ = _line_fit(t - t[-1], p)
                 points.append((point_name(name, CONFLICT), float(t[-1]), position, velocity,
-                               zero))
+                               zero, radius))
         if not points:
             empty = np.zeros((0, 3))
-            return ObstacleStates(float(now_s), [], empty, empty.copy(), empty.copy())
+            return ObstacleStates(float(now_s), [], empty, empty.copy(), empty.copy(),
+                                  radii=np.zeros(0))
+        radii = np.array([point[5] for point in points], dtype=float)
         if len(points) == 1:  # the usual report: the one point is the newest (horizon 0)
-            name, stamp, p, v, a = points[0]
-            velocities = np.array([v], dtype=float)
-            return ObstacleStates(float(stamp), [name], np.array([p], dtype=float)
-                                  + velocities * 0.0, velocities, np.array([a], dtype=float))
+            name, stamp, p, v, a, _ = points[0]
+            return ObstacleStates(float(stamp), [name], np.array([p], dtype=float),
+                                  np.array([v], dtype=float), np.array([a], dtype=float),
+                                  radii=radii)
         stamp = max(point[1] for point in points)
         horizons = np.clip([stamp - point[1] for point in points], 0.0, stale)
         velocities = np.array([point[3] for point in points], dtype=float)
         positions = np.array([point[2] for point in points], dtype=float) + \
             velocities * horizons[:, None]
         return ObstacleStates(float(stamp), [point[0] for point in points], positions,
-                              velocities, np.array([point[4] for point in points], dtype=float))
+                              velocities, np.array([point[4] for point in points], dtype=float),
+                              radii=radii)
 
 
 def _line_fit(t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

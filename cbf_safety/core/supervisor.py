@@ -13,8 +13,11 @@ Section VII-B), in this order:
    eq. (18)'s accelerations) starts at the first predicted joint state.
 2. **Age of the inputs**, judged from their stamps against t + τ: a predicted joint state, a
    nominal (acceleration or joint target) or an obstacle prediction older than
-   ``obstacle_timeout_s`` (or
-   none yet, or no obstacle tracked) means no QP is trusted: brake (``stale``). A stamp in
+   ``obstacle_timeout_s`` (or none yet) means no QP is trusted: brake (``stale``). A fresh
+   report without points is the tracker's word that every input was heard and none sees
+   anybody (a body tracker's empty array: the person left): the QP runs without obstacle
+   rows. (A dead input is silence, not an empty report: the tracker then publishes
+   nothing, :class:`~cbf_safety.core.obstacle_inputs.InputMonitor`.) A stamp in
    the future (beyond ``max_future_s``) is not fresh data either. An obstacle prediction is
    also judged by the stamp of the estimate it was made from (``measured_s``), against t:
    older than ``obstacle_timeout_s`` or ahead by more than ``max_future_s`` is ``stale``,
@@ -418,8 +421,6 @@ class CycleSupervisor:
             return problem
         if self.obstacles is None:
             return 'no obstacle estimate yet'
-        if not self.obstacles.names:
-            return 'no obstacle tracked'
         problem = self._age('obstacle estimate', self.obstacles.stamp_s, target)
         if problem or self.obstacles.measured_s is None:
             return problem

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import yaml
@@ -41,7 +41,10 @@ from mcap.writer import Writer as McapWriter
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from cbf_safety.core.errors import BadInputError, one_line
+from cbf_safety.core.errors import BadInputError, ConfigError, one_line
+from cbf_safety.core.obstacle_inputs import (KINDS_BY_TYPE, MARKER_ARRAY, TRANSFORM,
+                                             ObstacleInput, make_inputs)
+from cbf_safety.experiment.obstacle_samples import ObstacleSamples
 
 TRANSFORM_STAMPED = 'geometry_msgs/msg/TransformStamped'
 """The obstacle message type (what vicon_bridge publishes)."""
@@ -380,6 +383,223 @@ def read_obstacle_recording(path: str | Path, topic: str | None = None) -> Obsta
     )
 
 
+def obstacle_topics(topics: dict[str, str]) -> dict[str, str]:
+    """Return the bag's obstacle inputs as topic → kind (:mod:`~cbf_safety.core.obstacle_inputs`).
+
+    Every TransformStamped, PoseArray and MarkerArray topic.
+    """
+    return {topic: KINDS_BY_TYPE[msgtype] for topic, msgtype in sorted(topics.items())
+            if msgtype in KINDS_BY_TYPE}
+
+
+def read_obstacle_samples(path: str | Path, inputs: Sequence[str] | None = None,
+                          radii_by_kind: dict[str, Sequence[float]] | None = None
+                          ) -> ObstacleSamples:
+    """Read every obstacle input of a bag (or those of ``inputs``) as the tracker takes them.
+
+    Args:
+        path: A rosbag2 folder or a single ``.mcap``.
+        inputs: The topics to use; None: every TransformStamped, PoseArray and MarkerArray
+            topic of the bag (a bag from someone else's body tracker works as it is).
+        radii_by_kind: The points' radii per input kind (the tracker's parameters); None:
+            :data:`~cbf_safety.core.obstacle_inputs.DEFAULT_RADII_M`.
+
+    Returns:
+        The messages in receive order with their samples (occluded keypoints, non-joint
+        and DELETE markers skipped). Stamps of a publisher that does not stamp (all zero)
+        are replaced by the receive times, as :func:`read_obstacle_recording` does.
+
+    Raises:
+        BadInputError: One line: not a readable bag; no obstacle topic, an asked topic
+            absent or of another type (the message lists the topics present); a truncated
+            or corrupted topic; a topic mixing frames; no finite sample at all.
+    """
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        usable = obstacle_topics(topics)
+        if inputs is None:
+            chosen = usable
+            if not chosen:
+                raise BadInputError(f'no obstacle topic (TransformStamped, PoseArray, '
+                                    f'MarkerArray) in bag {path}; {_topics_text(topics)}')
+        else:
+            chosen = {}
+            for topic in inputs:
+                if topic not in topics:
+                    raise BadInputError(f'topic {topic} not in bag {path}; '
+                                        f'{_topics_text(topics)}')
+                if topic not in usable:
+                    raise BadInputError(
+                        f'topic {topic} in bag {path} has type {topics[topic]}, expected '
+                        f'one of {", ".join(sorted(KINDS_BY_TYPE))}')
+                chosen[topic] = usable[topic]
+        by_kind: dict[str, list[str]] = {}
+        for topic, kind in chosen.items():
+            by_kind.setdefault(kind, []).append(topic)
+        try:
+            specs = make_inputs(by_kind, radii_by_kind or {})
+        except ConfigError as err:
+            raise BadInputError(f'bag {path}: {err}') from None
+        spec_of = {spec.topic: i for i, spec in enumerate(specs)}
+        connections = [c for c in reader.connections if c.topic in spec_of]
+        rows = _SampleRows()
+        try:
+            for connection, log_ns, raw in reader.messages(connections=connections):
+                index = spec_of[connection.topic]
+                msg: Any = _TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+                rows.add(index, specs[index], msg, int(log_ns))
+        except Exception as err:  # truncated chunks, bad CDR, ...
+            raise BadInputError(
+                f'cannot read bag {path}: truncated or corrupted ({one_line(err)})') from None
+    finally:
+        _close_quietly(reader)
+    expected = sum(c.msgcount for c in connections)
+    if expected and rows.messages != expected:
+        raise BadInputError(f'cannot read bag {path}: corrupted (read {rows.messages} of '
+                            f'{expected} indexed messages)')
+    for index, frames in rows.frames.items():
+        if len(frames) > 1:
+            raise BadInputError(f'topic {specs[index].topic} in bag {path} mixes frames '
+                                f'{sorted(frames)}; expected one header.frame_id')
+    if not rows.point:
+        raise BadInputError(f'bag {path} has no finite obstacle sample on '
+                            f'{", ".join(chosen)}')
+    return rows.samples(tuple(specs))
+
+
+def read_obstacles(path: str | Path, inputs: Sequence[str] | None = None,
+                   radii_by_kind: dict[str, Sequence[float]] | None = None
+                   ) -> tuple[ObstacleSamples, ObstacleRecording | None]:
+    """Read a bag's obstacle inputs for a replay: the samples, and the recording if one point.
+
+    One TransformStamped input (the paper's box; ``inputs`` naming one, or the bag's only
+    obstacle topic) is read by :func:`read_obstacle_recording` (sorted by stamp, as the
+    experiment has always read it); anything else by :func:`read_obstacle_samples`.
+
+    Raises:
+        BadInputError: as the two readers do.
+    """
+    topics = obstacle_topics(list_topics(path))
+    chosen = list(inputs) if inputs else list(topics)
+    if len(chosen) == 1 and topics.get(chosen[0]) == TRANSFORM:
+        recording = read_obstacle_recording(path, chosen[0])
+        spec = make_inputs({TRANSFORM: chosen}, radii_by_kind or {})[0]
+        return ObstacleSamples.single(recording.obstacle_name, recording.stamps_s,
+                                      recording.log_stamps_s, recording.positions,
+                                      spec.radius(), recording.topic), recording
+    return read_obstacle_samples(path, inputs, radii_by_kind), None
+
+
+def copy_messages(path: str | Path, topics: Sequence[str], writer: ResultBagWriter) -> int:
+    """Copy the messages of ``topics`` from the bag at ``path`` into ``writer``, untouched.
+
+    Returns:
+        The number of messages copied.
+    """
+    reader = _open_reader(path)
+    copied = 0
+    try:
+        connections = [c for c in reader.connections if c.topic in set(topics)]
+        for connection in connections:
+            if connection.topic not in writer.topics:
+                writer.add_topic(connection.topic, connection.msgtype)
+        for connection, log_ns, raw in reader.messages(connections=connections):
+            writer.write_raw(connection.topic, int(log_ns), raw)
+            copied += 1
+    finally:
+        _close_quietly(reader)
+    return copied
+
+
+class _SampleRows:
+    """The rows :func:`read_obstacle_samples` collects, message by message."""
+
+    def __init__(self) -> None:
+        self.messages = 0
+        self.message_input: list[int] = []
+        self.message_stamp: list[int] = []
+        self.message_log: list[int] = []
+        self.message_start: list[int] = []
+        self.point: list[int] = []
+        self.stamp: list[int] = []
+        self.xyz: list[tuple[float, float, float]] = []
+        self.names: dict[str, int] = {}
+        self.radii: list[float] = []
+        self.frames: dict[int, set[str]] = {}
+
+    def add(self, index: int, spec: ObstacleInput, msg: Any, log_ns: int) -> None:
+        """Take one message of input ``index``."""
+        self.messages += 1
+        samples: list[tuple[Any, str, int, tuple[float, float, float]]] = []
+        if spec.kind == MARKER_ARRAY:
+            stamp = 0
+            for marker in msg.markers:
+                if marker.action != 0 or marker.type not in (1, 2, 3):  # ADD; cube/sphere/cyl.
+                    continue
+                marker_stamp = _ns(marker.header.stamp)
+                p = marker.pose.position
+                self.frames.setdefault(index, set()).add(str(marker.header.frame_id))
+                samples.append((int(marker.id), str(marker.ns), marker_stamp,
+                                (float(p.x), float(p.y), float(p.z))))
+                stamp = max(stamp, marker_stamp)
+        else:
+            stamp = _ns(msg.header.stamp)
+            self.frames.setdefault(index, set()).add(str(msg.header.frame_id))
+            if spec.kind == TRANSFORM:
+                t = msg.transform.translation
+                samples.append((None, '', stamp, (float(t.x), float(t.y), float(t.z))))
+            else:
+                for i, pose in enumerate(msg.poses):
+                    p = pose.position
+                    samples.append((i, '', stamp, (float(p.x), float(p.y), float(p.z))))
+        self.message_input.append(index)
+        self.message_stamp.append(stamp)
+        self.message_log.append(log_ns)
+        self.message_start.append(len(self.point))
+        for key, namespace, sample_stamp, xyz in samples:
+            if not all(np.isfinite(xyz)):
+                continue  # an occluded keypoint; a NaN translation
+            name = spec.point_name(key, namespace)
+            if name not in self.names:
+                self.names[name] = len(self.radii)
+                self.radii.append(spec.point_radius(key))
+            self.point.append(self.names[name])
+            self.stamp.append(sample_stamp)
+            self.xyz.append(xyz)
+
+    def samples(self, specs: tuple[ObstacleInput, ...]) -> ObstacleSamples:
+        """Return the rows as arrays, in receive order (the bag's log time)."""
+        log = np.asarray(self.message_log, dtype=np.int64)
+        stamps = np.asarray(self.message_stamp, dtype=np.int64)
+        sample_stamps = np.asarray(self.stamp, dtype=np.int64)
+        starts = np.asarray(self.message_start + [len(self.point)], dtype=np.int64)
+        if not sample_stamps.any():  # a publisher that does not stamp: the receive times
+            counts = np.diff(starts)
+            sample_stamps = np.repeat(log, counts)
+            stamps = log.copy()
+        else:
+            stamps = np.where(stamps == 0, log, stamps)
+        order = np.argsort(log, kind='stable')
+        counts = np.diff(starts)[order]
+        picks = np.concatenate([np.arange(starts[m], starts[m + 1]) for m in order]) \
+            if len(order) else np.zeros(0, dtype=np.int64)
+        return ObstacleSamples(
+            inputs=specs, point_names=tuple(self.names), point_radii_m=np.array(self.radii),
+            message_input=np.asarray(self.message_input, dtype=int)[order],
+            message_stamps_s=stamps[order].astype(np.float64) * 1e-9,
+            message_log_s=log[order].astype(np.float64) * 1e-9,
+            message_start=np.concatenate([[0], np.cumsum(counts)]).astype(int),
+            point=np.asarray(self.point, dtype=int)[picks],
+            stamps_s=sample_stamps[picks].astype(np.float64) * 1e-9,
+            positions=np.asarray(self.xyz, dtype=float).reshape(-1, 3)[picks])
+
+
+def _ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
 @dataclass
 class _Topic:
     """A topic of the bag being written: its MCAP channel and what metadata.yaml says."""
@@ -451,6 +671,11 @@ class ResultBagWriter:
     def closed(self) -> bool:
         """True once the bag is closed."""
         return self._closed
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """The topics registered so far: name → message type."""
+        return {name: entry.msgtype for name, entry in self._topics.items()}
 
     def add_topic(self, topic: str, msgtype: str, latched: bool = False) -> None:
         """Register a topic before writing to it.

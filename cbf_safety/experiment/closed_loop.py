@@ -27,14 +27,19 @@ from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.inverse_kinematics import solve_pose
 from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
+from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
+                                             PERSON_KEYPOINT_RADII_M, POSE_ARRAY, TRANSFORM,
+                                             InputMonitor)
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
+from cbf_safety.core.savitzky_golay import KinematicEstimate
 from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
                                                 speed_scale)
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.validation import fields_nonnegative
+from cbf_safety.experiment.obstacle_samples import MAX_GAP_S, ObstacleSamples
 from cbf_safety.experiment.statistics import spread
 
 #: Control points covering the CR-15iA-like arm's links: (name, frame, radius m).
@@ -71,6 +76,10 @@ class ExperimentConfig:
             :func:`~cbf_safety.core.separation_monitor.speed_scale` on the measured robot
             and the newest tracker estimate.
         ssm: the SSM parameters; None for :meth:`ssm_config`'s, from this robot's limits.
+        inputs: the bag topics that are obstacle inputs; None: every TransformStamped,
+            PoseArray and MarkerArray topic of the bag.
+        input_radii: the obstacle points' radii by input kind (the tracker's
+            ``input_radii``, ``pose_array_radii``, ``marker_array_radii``), m.
     """
 
     robot_description: str = ''
@@ -87,6 +96,10 @@ class ExperimentConfig:
     obstacle_timeout_s: float = 0.25
     method: str = 'cbf'
     ssm: SeparationMonitorConfig | None = None
+    inputs: tuple[str, ...] | None = None
+    input_radii: dict[str, tuple[float, ...]] = field(default_factory=lambda: {
+        TRANSFORM: (DEFAULT_RADII_M[TRANSFORM],), POSE_ARRAY: PERSON_KEYPOINT_RADII_M,
+        MARKER_ARRAY: (DEFAULT_RADII_M[MARKER_ARRAY],)})
 
     def __post_init__(self) -> None:
         fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
@@ -185,6 +198,8 @@ class ClosedLoopLog:
     rejected_samples: dict[str, int] = field(default_factory=dict)
     reanchored: int = 0           # re-anchorings of the command chain to the robot
     speed_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (c,) SSM's s
+    # Several points: every report (t, tracker report, prediction to t + τ) given the filter.
+    reports: list[tuple[float, ObstacleStates, ObstacleStates]] = field(default_factory=list)
 
     @property
     def cycles(self) -> int:
@@ -192,15 +207,24 @@ class ClosedLoopLog:
         return int(self.t.shape[0])
 
 
-def _interpolate(stamps: np.ndarray, positions: np.ndarray, t: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.interp(t, stamps, positions[:, i]) for i in range(3)])
+def _nearest_estimate(report: ObstacleStates, arm_points: np.ndarray | None
+                      ) -> tuple[KinematicEstimate | None, int]:
+    """Return the reported point nearest to the arm's points (k, 3) as an estimate, its index."""
+    if not report.names:
+        return None, 0
+    j = 0
+    if arm_points is not None and len(report.names) > 1:
+        offsets = report.positions[:, None, :] - arm_points[None, :, :]
+        j = int(np.einsum('pki,pki->pk', offsets, offsets).min(axis=1).argmin())
+    return KinematicEstimate(report.stamp_s, report.positions[j], report.velocities[j],
+                             report.accelerations[j]), j
 
 
 def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s: np.ndarray,
                     positions: np.ndarray, obstacle_name: str = 'obstacle',
                     progress: Callable[[int, int], None] | None = None,
                     faults: LoopFaults | None = None) -> ClosedLoopLog:
-    """Run the experiment over one recorded obstacle.
+    """Run the experiment over one recorded obstacle point (the paper's box corner).
 
     Args:
         config: the experiment's parameters.
@@ -212,10 +236,32 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         faults: faults to inject (see :class:`LoopFaults`); none by default.
     """
     stamps_s = np.asarray(stamps_s, dtype=float)
-    log_stamps_s = np.asarray(log_stamps_s, dtype=float)
-    positions = np.asarray(positions, dtype=float)
     if stamps_s.shape[0] < 2:
         raise ConfigError('the recording needs at least two obstacle samples')
+    return run_closed_loop_samples(
+        config, ObstacleSamples.single(obstacle_name, stamps_s, log_stamps_s, positions),
+        progress, faults)
+
+
+def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
+                            progress: Callable[[int, int], None] | None = None,
+                            faults: LoopFaults | None = None) -> ClosedLoopLog:
+    """Run the experiment over recorded obstacle messages of any inputs and points.
+
+    The tracker takes each message's samples as the node does; a report goes to the
+    predictor and the supervisor at the cycle after new messages, unless an input has been
+    silent for the tracker's ``stale_timeout_s``. Every point keeps its radius (the config's
+    ``obstacle_radius`` the floor). With one point the log's ``obstacle_*`` arrays are its
+    estimate; with several, the reported point nearest to the arm (``reports`` has them all).
+
+    Args:
+        config: the experiment's parameters.
+        samples: the recorded messages (:func:`~cbf_safety.experiment.bag_io.
+            read_obstacle_samples`).
+        progress: called as progress(cycle, cycles) every 250 cycles.
+        faults: faults to inject (see :class:`LoopFaults`); none by default.
+    """
+    samples.check()
     fcfg = config.filter
     period = fcfg.period_s
     robot = config.robot()
@@ -226,9 +272,13 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     estimate = None
     u_des = np.zeros(6)
     task = LineTask(config.task, FLANGE_DOWN)
-    tracker = ObstacleTracker(config.tracker, [obstacle_name])
+    names = list(samples.point_names)
+    tracker = ObstacleTracker(config.tracker, names, samples.point_radii_m.tolist())
+    single = len(names) == 1 and samples.inputs[0].kind == TRANSFORM
+    input_names = [spec.name for spec in samples.inputs]
+    monitor = InputMonitor(input_names)
     delay = float(config.delay_s)
-    t0, t_end = float(stamps_s[0]), float(stamps_s[-1])
+    t0, t_end = samples.first_s, samples.last_s
     faults = faults or LoopFaults()
     if faults.cycle_times_s is not None:
         times = t0 + np.asarray(faults.cycle_times_s, dtype=float)
@@ -243,8 +293,10 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                                max_rate_hz=max_rate_hz)
     plant = DelayLineRobot(delay, q0, max_rate_hz=max_rate_hz)
 
-    order = np.argsort(log_stamps_s, kind='stable')
     c, n, k = times.shape[0], robot.n, len(robot.control_points)
+    # Each point's recorded position at every cycle (one point: across any gap, as the
+    # paper's box is carried on while occluded).
+    truth = samples.ground_truth(times, np.inf if single else MAX_GAP_S)
     nan3 = np.full((c, 3), np.nan)
     log = ClosedLoopLog(
         t=times, q_cmd=np.zeros((c, n)), v_cmd=np.zeros((c, n)), q_actual=np.zeros((c, n)),
@@ -253,21 +305,29 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
         status=np.zeros(c, dtype=np.int8), solve_us=np.full(c, np.nan), step_us=np.zeros(c),
         flange_cmd=np.zeros((c, 3)), flange_actual=np.zeros((c, 3)),
         reference=np.zeros((c, 3)), u_des=np.zeros((c, 6)),
-        obstacle_recorded=_interpolate(stamps_s, positions, times),
+        obstacle_recorded=truth[:, 0].copy(),
         obstacle_estimate=nan3.copy(), obstacle_velocity=nan3.copy(),
         obstacle_acceleration=nan3.copy(), obstacle_predicted=nan3.copy(),
         estimate_stamp=np.full(c, np.nan), line_deviation=np.zeros(c),
         joint_names=list(robot.joint_names),
         control_point_names=[p.name for p in robot.control_points])
     point_radii = np.array([p.radius for p in robot.control_points])
-    radii = point_radii + fcfg.obstacle_radius
+    obstacle_radii = np.maximum(samples.point_radii_m, fcfg.obstacle_radius)
 
-    # The samples in the order they are received, as Python floats (no numpy scalars per
-    # cycle); the cycle times likewise (the same doubles).
-    sample_log_s = log_stamps_s[order].tolist()
-    sample_stamp_s = stamps_s[order].tolist()
-    sample_position = positions[order]
-    samples = len(sample_log_s)
+    # The messages and samples in the order they are received, as Python values (no numpy
+    # scalars per cycle); the cycle times likewise (the same doubles).
+    message_log_s = samples.message_log_s.tolist()
+    message_stamp_s = samples.message_stamps_s.tolist()
+    message_input = samples.message_input.tolist()
+    message_start = samples.message_start.tolist()
+    says_nobody = [spec.kind != TRANSFORM for spec in samples.inputs]
+    sample_point = [names[j] for j in samples.point.tolist()]
+    sample_stamp_s = samples.stamps_s.tolist()
+    sample_position = samples.positions
+    messages = len(message_log_s)
+    stale_timeout = config.tracker.stale_timeout_s
+    reports = log.reports = []
+    nearest = 0  # the reported point the log's obstacle_* arrays follow (several points)
     gaps = faults.joint_state_gaps
     publishers = faults.command_publishers
     told_publishers = None  # the count last told the supervisor
@@ -286,29 +346,45 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
     scale = 1.0
     speed_scale_log = log.speed_scale = np.ones(c)
 
-    next_sample = 0
+    next_message = 0
     published = -np.inf  # newest sample stamp the tracker has reported
+    ssm_points: tuple[np.ndarray, np.ndarray] | None = None  # SSM's persons (several points)
     for i, t in enumerate(times.tolist()):
-        first = next_sample
-        while next_sample < samples and sample_log_s[next_sample] <= t + 1e-9:
-            tracker.add_sample(obstacle_name, sample_stamp_s[next_sample],
-                               sample_position[next_sample], now_s=t)
-            next_sample += 1
-        # The tracker node publishes after each sample it takes in (accepted or a candidate),
-        # the predictor node predicts it to now + τ: here both at the cycle's t. Without a
-        # new sample the report's newest stamp cannot advance: nothing to publish.
-        report = tracker.report(t) if next_sample > first else None
-        if report is not None and report.names and report.stamp_s > published:
+        first = next_message
+        nobody = False
+        while next_message < messages and message_log_s[next_message] <= t + 1e-9:
+            m = next_message
+            monitor.heard(input_names[message_input[m]], message_stamp_s[m])
+            start, end = message_start[m], message_start[m + 1]
+            for j in range(start, end):
+                tracker.add_sample(sample_point[j], sample_stamp_s[j], sample_position[j],
+                                   now_s=t)
+            nobody |= end == start and says_nobody[message_input[m]]
+            next_message += 1
+        # The tracker node publishes after each message it takes in, the predictor node
+        # predicts it to now + τ: here both at the cycle's t. Without a new message the
+        # report's newest stamp cannot advance: nothing to publish. A silent input: nothing.
+        report = None
+        if next_message > first and not monitor.silent(t, stale_timeout):
+            report = tracker.report(t)
+        if report is not None and (report.names and report.stamp_s > published
+                                   or nobody and not report.names):
             published = report.stamp_s
+            prediction = report
             if use_predictor:
                 p, v, a = predictor.predict_obstacle(report.stamp_s, report.positions,
                                                      report.velocities, report.accelerations,
                                                      t + delay)
-                supervisor.on_obstacles(ObstacleStates(t + delay, report.names, p, v, a,
-                                                       report.stamp_s))
+                prediction = ObstacleStates(t + delay, report.names, p, v, a, report.stamp_s,
+                                            report.radii)
+            supervisor.on_obstacles(prediction)
+            if single:
+                estimate = tracker.estimate(names[0], t)
             else:
-                supervisor.on_obstacles(report)
-            estimate = tracker.estimate(obstacle_name, t)
+                reports.append((t, report, prediction))
+                estimate, nearest = _nearest_estimate(report, points_actual[i - 1] if i else
+                                                      None)
+                ssm_points = (report.positions, np.maximum(report.radii, fcfg.obstacle_radius))
 
         while restarts and restarts[0][0] <= t - t0:
             _, offset = restarts.pop(0)
@@ -336,11 +412,12 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
             supervisor.on_plan(plan_stamp, q_plan, v_plan)
             if ssm is not None:
                 scale = 1.0
-                if estimate is not None:
+                persons = ((estimate.position, [fcfg.obstacle_radius])
+                           if single and estimate is not None else ssm_points)
+                if persons is not None and len(persons[1]):
                     now = robot.snapshot(q_meas, v_meas)
                     separation, closing = pair_separations(
-                        now.positions, now.point_velocities(), point_radii,
-                        estimate.position, [fcfg.obstacle_radius])
+                        now.positions, now.point_velocities(), point_radii, *persons)
                     scale = speed_scale(ssm, separation, closing)
                 speed_scale_log[i] = scale
             snap = robot.snapshot_reused(q_plan, v_plan)
@@ -364,8 +441,8 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
                 log.obstacle_velocity[i] = estimate.velocity
                 log.obstacle_acceleration[i] = estimate.acceleration
                 log.estimate_stamp[i] = estimate.stamp_s
-            if decision.obstacles.count:
-                log.obstacle_predicted[i] = decision.obstacles.positions[0]
+            if decision.obstacles.count > nearest:
+                log.obstacle_predicted[i] = decision.obstacles.positions[nearest]
         log.step_us[i] = command.step_time_s * 1e6
         q_cmd = command.q
         predictor.record_command(t, q_cmd, command.v)
@@ -387,8 +464,14 @@ def run_closed_loop(config: ExperimentConfig, stamps_s: np.ndarray, log_stamps_s
 
     # The report's distances, for all cycles at once (the same rounding as per cycle).
     log.line_deviation[:] = task.line_distances(flange_actual_log)
-    log.distance_actual[:] = np.linalg.norm(
-        points_actual - log.obstacle_recorded[:, None, :], axis=2) - radii
+    # (c, k, P) surface distances; an absent point (NaN) is no nearer than +inf.
+    pairs = np.linalg.norm(points_actual[:, :, None, :] - truth[:, None, :, :], axis=3) \
+        - point_radii[None, :, None] - obstacle_radii[None, None, :]
+    pairs = np.where(np.isnan(pairs), np.inf, pairs)
+    log.distance_actual[:] = pairs.min(axis=2)
+    if not single:  # the recorded point nearest to the arm, for the plots and markers
+        closest = pairs.min(axis=1).argmin(axis=1)
+        log.obstacle_recorded[:] = truth[np.arange(c), closest]
     log.progress_m = task.progress_m
     log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
     log.rejected_samples = dict(tracker.rejected)

@@ -25,9 +25,10 @@ from typing import Any, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from cbf_safety.experiment.bag_io import read_obstacle_recording
+from cbf_safety.experiment.bag_io import read_obstacles
 from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig, at_rest,
-                                               collisions_at_rest, run_closed_loop, summarize)
+                                               collisions_at_rest, run_closed_loop_samples,
+                                               summarize)
 from cbf_safety.plotting import new_figure, save
 
 COLUMNS = ('bag', 'method', 'gamma', 'min_distance_m', 'collision_samples',
@@ -61,15 +62,14 @@ def run_compare(bags: Sequence[Path], out: Path, config: ExperimentConfig,
                for g in gammas] + [replace(config, method='ssm')]
     runs = [(bag, method) for bag in bags for method in methods]  # by bag, SSM last
     rows: list[dict[str, Any]] = []
-    recordings = {bag: read_obstacle_recording(bag) for bag in bags}  # bad bags refused first
+    recordings = {bag: read_obstacles(bag, config.inputs, config.input_radii)[0]
+                  for bag in bags}  # bad bags refused first
     with tqdm(total=len(runs), unit='run', disable=not show_progress, desc='compare') as bar:
         for bag, run_config in runs:
             label = (f'γ={run_config.filter.gamma:g}' if run_config.method == 'cbf'
                      else 'ssm')
             bar.set_postfix_str(f'{Path(bag).name} {label}')
-            recording = recordings[bag]
-            log = run_closed_loop(run_config, recording.stamps_s, recording.log_stamps_s,
-                                  recording.positions, obstacle_name=recording.obstacle_name)
+            log = run_closed_loop_samples(run_config, recordings[bag])
             rows.append({'bag': Path(bag).name, **run_metrics(log, run_config)})
             bar.update(1)
     out.mkdir(parents=True, exist_ok=True)

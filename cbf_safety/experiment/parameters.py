@@ -20,6 +20,9 @@ from cbf_safety.core.arm_safety_filter import ArmSafetyFilterConfig
 from cbf_safety.core.errors import BadInputError, ConfigError
 from cbf_safety.core.joint_nominal import JointTargetTrackerConfig
 from cbf_safety.core.nominal_task import LineTaskConfig
+from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
+                                             PERSON_KEYPOINT_RADII_M, POSE_ARRAY, TRANSFORM,
+                                             ObstacleInput, make_inputs)
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint
 from cbf_safety.core.supervisor import SupervisorConfig
@@ -124,6 +127,21 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     'obstacle_tracker': (
         ParameterSpec('input_topics', ['/vicon/box/box'],
                       'TransformStamped topics, one per tracked obstacle point', read_only=True),
+        ParameterSpec('input_radii', [DEFAULT_RADII_M[TRANSFORM]],
+                      'radius of the TransformStamped points: one, or one per input_topics '
+                      '[m]', 0.0, 2.0, read_only=True),
+        ParameterSpec('pose_array_topics', [''],
+                      'PoseArray topics of body keypoints (pose i: point i) [\'\'] = none',
+                      read_only=True),
+        ParameterSpec('pose_array_radii', list(PERSON_KEYPOINT_RADII_M),
+                      'radius of each keypoint index, the largest beyond the list [m]',
+                      0.0, 2.0, read_only=True),
+        ParameterSpec('marker_array_topics', [''],
+                      'MarkerArray body tracks (id = body*100 + joint) [\'\'] = none',
+                      read_only=True),
+        ParameterSpec('marker_array_radii', [DEFAULT_RADII_M[MARKER_ARRAY]],
+                      'radius of each joint index (id % 100), the largest beyond the list [m]',
+                      0.0, 2.0, read_only=True),
         ParameterSpec('window', _TRACKER.window, 'Savitzky-Golay window [samples]', 3, 101,
                       read_only=True),
         ParameterSpec('polyorder', _TRACKER.polyorder, 'Savitzky-Golay polynomial order', 1, 6,
@@ -337,6 +355,20 @@ def line_task_config(values: dict[str, Any]) -> LineTaskConfig:
                           kd=float(values['kd']), wait_error_m=float(values['wait_error']))
 
 
+def obstacle_inputs(values: dict[str, Any],
+                    topics_by_kind: dict[str, list[str]] | None = None) -> list[ObstacleInput]:
+    """Build the tracker's inputs from ``obstacle_tracker``'s parameter values.
+
+    ``topics_by_kind``: the topics to use instead of the parameters' (a bag's), with the
+    parameters' radii (``input_radii`` then one value, or one per topic given).
+    """
+    if topics_by_kind is None:
+        topics_by_kind = {TRANSFORM: list(values['input_topics']),
+                          POSE_ARRAY: list(values['pose_array_topics']),
+                          MARKER_ARRAY: list(values['marker_array_topics'])}
+    return make_inputs(topics_by_kind, input_radii(values))
+
+
 def tracker_config(values: dict[str, Any]) -> ObstacleTrackerConfig:
     """Build the tracker's configuration from ``obstacle_tracker``'s parameter values."""
     return ObstacleTrackerConfig(
@@ -440,7 +472,15 @@ def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = N
         delay_s=float(values['delay_predictor']['delay'] if delay_s is None else delay_s),
         use_predictor=use_predictor,
         predict_acceleration=bool(values['delay_predictor']['predict_acceleration']),
-        obstacle_timeout_s=float(sf['obstacle_timeout']))
+        obstacle_timeout_s=float(sf['obstacle_timeout']),
+        input_radii=input_radii(values['obstacle_tracker']))
+
+
+def input_radii(values: dict[str, Any]) -> dict[str, tuple[float, ...]]:
+    """Return the obstacle points' radii by input kind from ``obstacle_tracker``'s values."""
+    return {TRANSFORM: tuple(float(r) for r in values['input_radii']),
+            POSE_ARRAY: tuple(float(r) for r in values['pose_array_radii']),
+            MARKER_ARRAY: tuple(float(r) for r in values['marker_array_radii'])}
 
 
 def _joint_values(values: list[float]) -> float | np.ndarray:

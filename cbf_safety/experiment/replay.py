@@ -11,15 +11,18 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from cbf_safety.core.supervisor import STATUS_CODES, STATUS_LEVELS
-from cbf_safety.experiment.bag_io import (ObstacleRecording, ResultBagWriter,
-                                          read_obstacle_recording)
+from cbf_safety.core.obstacle_states import ObstacleStates
+from cbf_safety.experiment.bag_io import (ObstacleRecording, ResultBagWriter, copy_messages,
+                                          read_obstacles)
 from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig,
-                                               collisions_at_rest, run_closed_loop, summarize)
+                                               collisions_at_rest, run_closed_loop_samples,
+                                               summarize)
+from cbf_safety.experiment.obstacle_samples import ObstacleSamples
 from cbf_safety.experiment.parameters import (default_parameters, experiment_config,
                                               load_parameter_file)
 
@@ -45,33 +48,36 @@ TOPICS = {
 
 
 def build_config(params: Path | None, gamma: float | None, delay: float | None,
-                 use_predictor: bool, method: str = 'cbf') -> ExperimentConfig:
+                 use_predictor: bool, method: str = 'cbf',
+                 inputs: Sequence[str] | None = None) -> ExperimentConfig:
     """Build the experiment from a parameter file (or the defaults) and overrides.
 
-    ``method``: ``cbf`` or ``ssm`` (:data:`~cbf_safety.experiment.closed_loop.METHODS`).
+    ``method``: ``cbf`` or ``ssm`` (:data:`~cbf_safety.experiment.closed_loop.METHODS`);
+    ``inputs``: the bag's obstacle topics to use (None: all of them).
     """
     values = load_parameter_file(params) if params is not None else default_parameters()
     config = experiment_config(values, gamma=gamma, delay_s=delay, use_predictor=use_predictor)
-    return replace(config, method=method) if method != config.method else config
+    return replace(config, method=method, inputs=tuple(inputs) if inputs else None)
 
 
 def run_replay(bag: Path, out: Path, config: ExperimentConfig,
                progress: Callable[[int, int], None] | None = None
-               ) -> tuple[dict[str, Any], ClosedLoopLog, ObstacleRecording]:
+               ) -> tuple[dict[str, Any], ClosedLoopLog, ObstacleSamples]:
     """Replay one bag offline; write OUT/result/ and OUT/summary.json; return the summary."""
-    recording = read_obstacle_recording(bag)
-    name = recording.obstacle_name
-    log = run_closed_loop(config, recording.stamps_s, recording.log_stamps_s,
-                          recording.positions, obstacle_name=name, progress=progress)
+    samples, recording = read_obstacles(bag, config.inputs, config.input_radii)
+    log = run_closed_loop_samples(config, samples, progress=progress)
     summary = summarize(log, config.filter.gamma)
     summary.update({'bag': str(bag), 'delay_s': config.delay_s,
                     'predictor': config.use_predictor, 'method': config.method,
                     'collision_samples_at_rest': collisions_at_rest(log),
                     'replay': 'offline', 'rejected_samples': log.rejected_samples})
+    if recording is None:
+        summary['obstacle_points'] = len(samples.point_names)
     out.mkdir(parents=True, exist_ok=True)
-    write_result_bag(out / 'result', log, recording, config, name)
+    write_result_bag(out / 'result', log, recording or bag, config,
+                     samples.point_names[0], samples)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
-    return summary, log, recording
+    return summary, log, samples
 
 
 def _ns(t: float) -> int:
@@ -98,6 +104,26 @@ def _obstacle_state(writer: ResultBagWriter, t: float, name: str, p: np.ndarray,
                  'time_from_start': {'sec': 0, 'nanosec': 0}}])
 
 
+def _states(writer: ResultBagWriter, states: ObstacleStates) -> Any:
+    """Return ``/obstacle/state`` of every point, as the tracker node publishes it."""
+    vec = {'x': 0.0, 'y': 0.0, 'z': 0.0}
+    radii = states.radii if states.radii is not None else np.zeros(len(states.names))
+    ahead_ns = 0 if states.measured_s is None else _ns(states.stamp_s) - _ns(states.measured_s)
+    sec, nanosec = divmod(ahead_ns, 1_000_000_000)
+    return writer.message(
+        'trajectory_msgs/msg/MultiDOFJointTrajectory', header=_header(writer, states.stamp_s),
+        joint_names=list(states.names),
+        points=[{'transforms': [{'translation': dict(zip('xyz', map(float, p))),
+                                 'rotation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}}
+                                for p in states.positions],
+                 'velocities': [{'linear': dict(zip('xyz', map(float, v))),
+                                 'angular': {**vec, 'x': float(r)}}
+                                for v, r in zip(states.velocities, radii)],
+                 'accelerations': [{'linear': dict(zip('xyz', map(float, a))), 'angular': vec}
+                                   for a in states.accelerations],
+                 'time_from_start': {'sec': sec, 'nanosec': nanosec}}])
+
+
 def _sphere(writer: ResultBagWriter, t: float, ns: str, marker_id: int, p: np.ndarray,
             diameter: float, rgba: tuple[float, float, float, float]) -> dict[str, Any]:
     return {'header': _header(writer, t), 'ns': ns, 'id': marker_id, 'type': 2, 'action': 0,
@@ -115,15 +141,25 @@ def barrier_colour(h: float) -> tuple[float, float, float, float]:
     return (1.0 - x, x, 0.0, 0.6)
 
 
-def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecording,
-                     config: ExperimentConfig, obstacle_name: str) -> None:
-    """Write the run as a rosbag2 MCAP folder with the topics of docs/INTERFACES.md."""
+def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecording | Path,
+                     config: ExperimentConfig, obstacle_name: str,
+                     samples: ObstacleSamples | None = None) -> None:
+    """Write the run as a rosbag2 MCAP folder with the topics of docs/INTERFACES.md.
+
+    ``recording``: the one-point recording (its TransformStamped samples are written), or
+    the source bag, whose input messages (``samples.inputs``' topics) are copied as they are;
+    ``/obstacle/state`` and ``/predicted/obstacle_state`` then carry every reported point.
+    """
     robot = config.robot()
     radii = np.array([p.radius for p in robot.control_points])
     names = ','.join(log.control_point_names)
     with ResultBagWriter(folder) as writer:
         writer.add_topic('/robot_description', 'std_msgs/msg/String', latched=True)
-        writer.add_topic(recording.topic, 'geometry_msgs/msg/TransformStamped')
+        if isinstance(recording, ObstacleRecording):
+            writer.add_topic(recording.topic, 'geometry_msgs/msg/TransformStamped')
+        else:
+            assert samples is not None
+            copy_messages(recording, [spec.topic for spec in samples.inputs], writer)
         for topic, msgtype in TOPICS.items():
             writer.add_topic(topic, msgtype)
         writer.write('/robot_description', _ns(log.t[0]),
@@ -131,14 +167,16 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
                                     data=(Path(robot.urdf_path).read_text()
                                           if robot.urdf_path is not None
                                           else config.robot_description)))
-        for stamp, log_stamp, p in zip(recording.stamps_s, recording.log_stamps_s,
-                                       recording.positions):
+        points = zip(recording.stamps_s, recording.log_stamps_s, recording.positions) \
+            if isinstance(recording, ObstacleRecording) else ()
+        for stamp, log_stamp, p in points:
             writer.write(recording.topic, _ns(log_stamp), writer.message(
                 'geometry_msgs/msg/TransformStamped', header=_header(writer, stamp,
                                                                      recording.frame_id),
                 child_frame_id=recording.topic.strip('/'),
                 transform={'translation': dict(zip('xyz', map(float, p))),
                            'rotation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}}))
+        next_report = 0
         for i, t in enumerate(log.t):
             ns = _ns(t)
             writer.write('/joint_states', ns, writer.message(
@@ -156,7 +194,9 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
                 layout={'dim': [{'label': names, 'size': len(log.control_point_names),
                                  'stride': len(log.control_point_names)}]},
                 data=log.barrier[i]))
-            if np.all(np.isfinite(log.obstacle_estimate[i])):
+            if log.reports:
+                pass  # every report, below
+            elif np.all(np.isfinite(log.obstacle_estimate[i])):
                 writer.write('/obstacle/state', ns, _obstacle_state(
                     writer, float(log.estimate_stamp[i]), obstacle_name,
                     log.obstacle_estimate[i], log.obstacle_velocity[i],
@@ -165,6 +205,11 @@ def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecord
                     writer, t + config.delay_s, obstacle_name, log.obstacle_predicted[i],
                     log.obstacle_velocity[i], log.obstacle_acceleration[i]))
             writer.write('/diagnostics', ns, _diagnostics(writer, t, log, i, config))
+            while next_report < len(log.reports) and log.reports[next_report][0] <= t:
+                _, report, prediction = log.reports[next_report]
+                writer.write('/obstacle/state', ns, _states(writer, report))
+                writer.write('/predicted/obstacle_state', ns, _states(writer, prediction))
+                next_report += 1
             if i % MARKER_EVERY == 0:
                 writer.write('/safety_filter/markers', ns,
                              _markers(writer, t, log, i, robot, radii, config))
@@ -193,8 +238,9 @@ def _markers(writer: ResultBagWriter, t: float, log: ClosedLoopLog, i: int, robo
                        barrier_colour(float(log.barrier[i, j])))
                for j in range(len(radii))]
     obstacle_d = 2 * config.filter.obstacle_radius
-    markers.append(_sphere(writer, t, 'obstacle', 0, log.obstacle_recorded[i], obstacle_d,
-                           (0.2, 0.6, 1.0, 0.8)))
+    if np.all(np.isfinite(log.obstacle_recorded[i])):
+        markers.append(_sphere(writer, t, 'obstacle', 0, log.obstacle_recorded[i], obstacle_d,
+                               (0.2, 0.6, 1.0, 0.8)))
     if np.all(np.isfinite(log.obstacle_predicted[i])):
         markers.append(_sphere(writer, t, 'predicted_obstacle', 0, log.obstacle_predicted[i],
                                obstacle_d, (0.2, 0.6, 1.0, 0.3)))

@@ -106,7 +106,9 @@ def obstacle_state_msg(states: ObstacleStates) -> MultiDOFJointTrajectory:
     ``time_from_start`` is how far they were extrapolated from the estimate behind them
     (``stamp_s − measured_s``: τ-ish for ``/predicted/obstacle_state``, negative for an
     estimate stamped after the prediction time, zero for the tracker's own estimates), so a
-    reader recovers the measurement's stamp as header stamp − time_from_start.
+    reader recovers the measurement's stamp as header stamp − time_from_start. A point's
+    sphere radius (``states.radii``, m) travels in ``velocities[k].angular.x`` (a point has
+    no angular velocity; 0: the filter's ``obstacle_radius``).
     """
     msg = MultiDOFJointTrajectory()
     msg.header.stamp = s_to_stamp(states.stamp_s)
@@ -117,13 +119,15 @@ def obstacle_state_msg(states: ObstacleStates) -> MultiDOFJointTrajectory:
         ahead_ns = round(states.stamp_s * 1e9) - round(states.measured_s * 1e9)
         sec, nanosec = divmod(ahead_ns, 1_000_000_000)
         point.time_from_start = DurationMsg(sec=sec, nanosec=nanosec)
-    for p, v, a in zip(states.positions, states.velocities, states.accelerations):
+    radii = states.radii if states.radii is not None else np.zeros(len(states.names))
+    for p, v, a, r in zip(states.positions, states.velocities, states.accelerations, radii):
         transform = Transform()
         transform.translation.x, transform.translation.y, transform.translation.z = (
             float(p[0]), float(p[1]), float(p[2]))
         transform.rotation.w = 1.0
         twist = Twist()
         twist.linear.x, twist.linear.y, twist.linear.z = float(v[0]), float(v[1]), float(v[2])
+        twist.angular.x = float(r)
         accel = Twist()
         accel.linear.x, accel.linear.y, accel.linear.z = float(a[0]), float(a[1]), float(a[2])
         point.transforms.append(transform)
@@ -134,10 +138,11 @@ def obstacle_state_msg(states: ObstacleStates) -> MultiDOFJointTrajectory:
 
 
 def obstacle_states(msg: MultiDOFJointTrajectory) -> ObstacleStates:
-    """Read an ``/obstacle/state`` message (missing velocities/accelerations are zero).
+    """Read an ``/obstacle/state`` message (missing velocities/accelerations/radii are zero).
 
     Raises:
-        ValueError: No point, sizes that do not match, or a non-finite value.
+        ValueError: No point, sizes that do not match, a non-finite value, or a radius
+            outside [0, 2] m.
     """
     if not msg.points:
         raise ValueError('obstacle state without a point')
@@ -151,19 +156,24 @@ def obstacle_states(msg: MultiDOFJointTrajectory) -> ObstacleStates:
                           for t in point.transforms], dtype=float).reshape(k, 3)
     velocities = np.zeros((k, 3))
     accelerations = np.zeros((k, 3))
+    radii = np.zeros(k)
     for i, twist in enumerate(point.velocities[:k]):
         velocities[i] = (twist.linear.x, twist.linear.y, twist.linear.z)
+        radii[i] = twist.angular.x
     for i, twist in enumerate(point.accelerations[:k]):
         accelerations[i] = (twist.linear.x, twist.linear.y, twist.linear.z)
     if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))
             and np.all(np.isfinite(accelerations))):
         raise ValueError('non-finite obstacle state')
+    if not (np.all(np.isfinite(radii)) and np.all(radii >= 0.0) and np.all(radii <= 2.0)):
+        raise ValueError(f'obstacle radii (velocities[k].angular.x) must be in [0, 2] m, '
+                         f'got {radii.tolist()}')
     stamp = stamp_to_s(msg.header.stamp)
     ahead = point.time_from_start
     measured = (stamp - (ahead.sec + ahead.nanosec * 1e-9)
                 if ahead.sec or ahead.nanosec else None)
     return ObstacleStates(stamp, list(msg.joint_names), positions, velocities, accelerations,
-                          measured)
+                          measured, radii)
 
 
 def status_name(node: Node, name: str) -> str:

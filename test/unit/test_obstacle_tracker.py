@@ -150,10 +150,11 @@ def test_bad_config_raises(kwargs, name) -> None:
 
 
 def test_bad_names_raise() -> None:
-    """The obstacle names must be unique and there must be at least one."""
-    for names in ([], ['a', 'a']):
+    """The obstacle names must be unique and not empty (a tracker may start with none)."""
+    for names in (['a', 'a'], ['']):
         with pytest.raises(ConfigError, match='names'):
             ObstacleTracker(CONFIG, names)
+    assert ObstacleTracker(CONFIG, []).report(1.0).names == []
 
 
 def test_a_frame_resent_microseconds_later_cannot_fake_a_velocity() -> None:

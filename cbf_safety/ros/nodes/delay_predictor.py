@@ -119,7 +119,7 @@ class DelayPredictorNode(CbfNode):
         else:
             p = v = a = np.zeros((0, 3))
         self.obstacle_pub.publish(obstacle_state_msg(ObstacleStates(
-            target, states.names, p, v, a, states.source_stamp_s)))
+            target, states.names, p, v, a, states.source_stamp_s, states.radii)))
 
 
 def main(args: list[str] | None = None) -> int:

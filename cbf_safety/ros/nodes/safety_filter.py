@@ -175,6 +175,7 @@ class SafetyFilterNode(CbfNode):
         self.last_status = ''
         self.used_obstacles: np.ndarray = np.zeros((0, 3))
         self.used_velocities: np.ndarray = np.zeros((0, 3))
+        self.used_radii: np.ndarray | None = None
         self.cycles = 0
         self._last_cycle: float | None = None
         self._report = DecisionSummary()
@@ -398,6 +399,7 @@ class SafetyFilterNode(CbfNode):
             return
         used = decision.obstacles
         self.used_obstacles, self.used_velocities = used.positions, used.velocities
+        self.used_radii = used.radii
         self.last_command = command
         command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
         self.command_pub.publish(command_msg)
@@ -496,8 +498,11 @@ class SafetyFilterNode(CbfNode):
                 color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)  # no obstacle in use
             markers.markers.append(sphere('control_points', i, snap.positions[i],
                                           point.radius, color))
-        radius = self.filter.config.obstacle_radius
-        for j, (p, v) in enumerate(zip(self.used_obstacles, self.used_velocities)):
+        floor = self.filter.config.obstacle_radius
+        radii = self.used_radii if self.used_radii is not None else np.zeros(
+            len(self.used_obstacles))
+        for j, (p, v, own) in enumerate(zip(self.used_obstacles, self.used_velocities, radii)):
+            radius = max(float(own), floor)  # as the filter keeps clear of it
             markers.markers.append(sphere('predicted_obstacle', j, p, radius,
                                           ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.4)))
             markers.markers.append(sphere('obstacle', j, p - v * self.delay, radius,
