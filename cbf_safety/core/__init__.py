@@ -35,6 +35,7 @@ _EXPORTS: dict[str, str] = {
     'PlaneBarrier': 'arm_barriers',
     'BoxBarrier': 'arm_barriers',
     'distance_velocity_rows': 'arm_barriers',
+    'Capsule': 'capsule_barrier', 'CapsuleBarrier': 'capsule_barrier',
     'JointTargetTracker': 'joint_nominal',
     'JointTargetTrackerConfig': 'joint_nominal',
     # the QP
@@ -85,6 +86,7 @@ __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_pat
            'ArmSafetyFilter', 'ArmSafetyFilterConfig', 'ArmCommand', 'ObstacleSet',
            'ArmBarrier', 'ObstacleBarrier', 'PlaneBarrier', 'BoxBarrier',
            'distance_velocity_rows', 'JointTargetTracker', 'JointTargetTrackerConfig',
+           'Capsule', 'CapsuleBarrier',
            'SafetyFilterQP', 'SafetyFilterSettings', 'FilterStatus', 'FilterResult',
            'BarrierRows', 'DoubleIntegratorBarrier', 'SphereBarrier', 'CircleBarrier',
            'DistanceVelocityBarrier', 'EnergyBarrier', 'CycleSupervisor', 'SupervisorConfig',
@@ -119,6 +121,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from cbf_safety.core.barriers import (BarrierRows, CircleBarrier, DistanceVelocityBarrier,
                                           DoubleIntegratorBarrier, EnergyBarrier,
                                           SphereBarrier)
+    from cbf_safety.core.capsule_barrier import Capsule, CapsuleBarrier
     from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
     from cbf_safety.core.errors import (BadInputError, CbfSafetyError, ConfigError,
                                         ModelLoadError)
