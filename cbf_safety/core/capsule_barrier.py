@@ -81,8 +81,8 @@ if TYPE_CHECKING:  # annotations only: arm_safety_filter imports arm_barriers, a
 MIN_SEGMENT_M = 1e-9
 #: Below this distance (m) from the segment a point's direction n is the fixed one.
 MIN_SEPARATION_M = 1e-9
-# Two segments whose directions' cross product is below this fraction of their lengths'
-# product (sin of the angle between them) are parallel: the closest pair is not unique.
+# Two segments with sin² of the angle between them below this are parallel (the closest
+# pair is not unique): ‖u × v‖² = ‖u‖²‖v‖² − (u·v)² ≤ _PARALLEL_SIN2 ‖u‖²‖v‖².
 _PARALLEL_SIN2 = 1e-12
 
 
@@ -161,6 +161,8 @@ def _segment_point(side_a: np.ndarray, span: np.ndarray, obstacle: np.ndarray
         t = np.where(degenerate, 0.0, t)
     s = np.minimum(np.maximum(t, 0.0), 1.0)
     interior = s == t  # t ∈ [0, 1]; at t = 0 or 1 exactly both one-sided rates agree on d
+    if any_degenerate:
+        interior &= ~degenerate
     # + s U: e = c − o, w (the relative velocity at the frozen s) and the relative
     # acceleration at the frozen s, all at once.
     pair += s * span

@@ -80,6 +80,10 @@ def test_segment_point_distance_is_that_of_a_dense_sampling() -> None:
     np.testing.assert_allclose(result.s[0], [0.5, 0.0, 1.0])
     np.testing.assert_allclose(result.distance[1], np.linalg.norm(points - a, axis=1))
     np.testing.assert_array_equal(result.s[1], 0.0)
+    # A point whose ends move apart: still the point now, s fixed at 0.
+    moving = segment_point_distance(a, a, points[0], velocities=([0, 0, 0], [1, 0, 0],
+                                                                 [0, 0, 0]))
+    assert float(moving.s) == 0.0 and float(moving.s_rate) == 0.0
 
 
 #: Segment (a, b) and point o for each region of the closest point.
