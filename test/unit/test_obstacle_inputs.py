@@ -1,8 +1,6 @@
 """Many obstacle points from the inputs people use: names, radii, appearing and vanishing points,
 bags of TransformStamped, PoseArray and MarkerArray, and a person replayed offline."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -14,9 +12,8 @@ from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerCon
 from cbf_safety.experiment.bag_io import ResultBagWriter, read_obstacle_samples, stamp_fields
 from cbf_safety.experiment.closed_loop import (ExperimentConfig, run_closed_loop_samples,
                                                summarize)
+from support.person import PA, T0_NS, pose_array, person_bag
 
-T0_NS = 1_700_000_000_000_000_000
-PA = 'geometry_msgs/msg/PoseArray'
 MA = 'visualization_msgs/msg/MarkerArray'
 TS = 'geometry_msgs/msg/TransformStamped'
 
@@ -111,13 +108,6 @@ def test_points_long_gone_are_forgotten() -> None:
     assert tracker.names == ['bodies/201']
 
 
-def _pose_array(bag, topic, stamp_ns, points, frame='world'):
-    poses = [{'position': dict(zip('xyz', map(float, p))),
-              'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}} for p in points]
-    bag.write(topic, stamp_ns + 4_000_000, bag.message(
-        PA, header={'stamp': stamp_fields(stamp_ns), 'frame_id': frame}, poses=poses))
-
-
 def _marker(stamp_ns, marker_id, p, action=0, kind=2):
     return {'header': {'stamp': stamp_fields(stamp_ns), 'frame_id': 'world'}, 'ns': '',
             'id': marker_id, 'type': kind, 'action': action,
@@ -138,10 +128,10 @@ def test_a_bag_of_all_three_input_types_is_read_as_the_tracker_takes_it(tmp_path
             stamp = T0_NS + k * 10_000_000
             bag.write_transform('/vicon/box/box', stamp + 2_000_000, stamp, (1.0, 0.0, 1.0))
             if k == 2:
-                _pose_array(bag, '/poses', stamp, [])
+                pose_array(bag, '/poses', stamp, [])
             else:
-                _pose_array(bag, '/poses', stamp, [(1.5, 0.0, 1.6), (1.5, 0.0, 1.3),
-                                                   (np.nan, np.nan, np.nan)])
+                pose_array(bag, '/poses', stamp, [(1.5, 0.0, 1.6), (1.5, 0.0, 1.3),
+                                                  (np.nan, np.nan, np.nan)])
             markers = [_marker(stamp, 103, (1.4, 0.2, 1.0)),
                        _marker(stamp, 104, (1.4, 0.3, 1.0), action=2),
                        _marker(stamp, 199, (1.4, 0.3, 1.0), kind=5)]
@@ -162,35 +152,10 @@ def test_a_bag_of_all_three_input_types_is_read_as_the_tracker_takes_it(tmp_path
         read_obstacle_samples(tmp_path / 'mixed', ['/vicon/box/box', '/poses', '/x'])
 
 
-def _person_bag(folder: Path) -> Path:
-    """12 s of a person at 100 Hz on /poses: nobody for 1.5 s, walks up, reaches a hand onto
-    the arm's line and holds it there, leaves; nobody again from 10.5 s."""
-    rate, duration = 100, 12.0
-    rng = np.random.default_rng(11)
-    with ResultBagWriter(folder) as bag:
-        bag.add_topic('/poses', PA)
-        for k in range(int(duration * rate)):
-            t = k / rate
-            stamp = T0_NS + k * 10_000_000
-            if t < 1.5 or t >= 10.5:
-                _pose_array(bag, '/poses', stamp, [])
-                continue
-            walk = np.clip((t - 1.5) / 2.0, 0.0, 1.0) - np.clip((t - 8.5) / 2.0, 0.0, 1.0)
-            torso = np.array([3.0 - 1.6 * walk, 0.1, 1.3])     # 0.8 m/s, stops at x = 1.4
-            reach = np.clip((t - 4.0) / 1.0, 0.0, 1.0) - np.clip((t - 7.0) / 1.0, 0.0, 1.0)
-            rest = torso + [-0.25, -0.2, -0.45]
-            hand = rest + reach * (np.array([0.8, 0.0, 0.5]) - rest)   # onto the line
-            points = [torso + [0.0, 0.0, 0.35], torso, rest + [0.1, 0.0, 0.25],
-                      torso + [-0.1, 0.2, -0.2], hand, torso + [-0.2, 0.25, -0.45]]
-            noisy = np.array(points) + rng.normal(0.0, 0.0015, (6, 3))
-            _pose_array(bag, '/poses', stamp, noisy)
-    return folder
-
-
 @pytest.fixture(scope='module')
 def person(tmp_path_factory):
     """The person bag's samples, read once."""
-    folder = _person_bag(tmp_path_factory.mktemp('person') / 'person')
+    folder = person_bag(tmp_path_factory.mktemp('person') / 'person')
     return read_obstacle_samples(folder, None, ExperimentConfig().input_radii)
 
 

@@ -29,8 +29,8 @@ Before each message the node counts the publishers of its topic (``count_publish
 measured) and tells the tracker: with two, all points of that input are ``#conflict``.
 ``/diagnostics`` reports once a second: ERROR while an input is in conflict (or was since the
 last report), naming the input and why (``2 publishers on /vicon/box/box (bag_player,
-spoofer)``, ``two inconsistent streams on /vicon/box/box``) or is silent; WARN while a point
-is unconfirmed, a track was re-acquired, samples are being rejected or an obstacle is stale;
+spoofer)``, ``two inconsistent streams on /vicon/box/box``); WARN while an input is silent, a
+point is unconfirmed, a track was re-acquired, samples are being rejected or an obstacle is stale;
 OK otherwise; counts as key-values.
 """
 
@@ -262,10 +262,6 @@ class ObstacleTrackerNode(CbfNode):
             for points in self._points.values():
                 points.pop(gone, None)
         silent = self.monitor.silent(now, tracker.config.stale_timeout_s)
-        for name in silent:
-            why = (f'no message on {self.topics[name]} for '
-                   f'{tracker.config.stale_timeout_s:g} s: not publishing')
-            self._conflicted[why] = None
         errors, self._conflicted = list(self._conflicted), {}
         rejected = tracker.rejected
         new_rejections = rejected - self._reported_rejections
@@ -280,6 +276,9 @@ class ObstacleTrackerNode(CbfNode):
                               in zip(report.names, report.statuses()) if status == UNCONFIRMED})
         stale = [n for n, e in tracker.estimates(now).items() if e is None]
         problems = []
+        if silent:
+            problems.append('silent, not publishing: ' + ', '.join(
+                self.topics[name] for name in silent))
         if unconfirmed:
             problems.append('unconfirmed: ' + ', '.join(unconfirmed))
         if new['reacquisitions']:

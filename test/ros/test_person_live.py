@@ -1,0 +1,105 @@
+"""A person on a PoseArray source, through the whole live pipeline over DDS.
+
+The tracker takes ``/poses`` (``pose_array_topics``, no TransformStamped input), the bag
+player plays a person who reaches a hand onto the arm's line (``support.person``): every
+keypoint's sphere (its own radius from ``pose_array_radii``) stays clear of the arm's, the
+radii reach the filter in ``/obstacle/state``, and the arm works while nobody is in view
+(the empty arrays are news, not stale data) — before the person comes and after they left.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.qos import qos_profile_sensor_data
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from cbf_safety.core.obstacle_inputs import PERSON_KEYPOINT_RADII_M
+from cbf_safety.experiment.closed_loop import ExperimentConfig
+from support.fault_helpers import DEEP, diagnostics_of, stamp_s
+from support.node_harness import RosProbe
+from support.person import ENTERS_S, LEAVES_S, TOPIC, person_bag
+from test_faults import PIPELINE, Recording
+
+MAX_GAP_S = 0.1
+
+
+def _clearances(states, poses) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps s, smallest sphere-to-sphere distance m) of each joint state with a person.
+
+    Every keypoint with its radius, interpolated between the PoseArrays the probe received.
+    """
+    config = ExperimentConfig()
+    robot = config.robot()
+    arm_radii = np.array([p.radius for p in robot.control_points])
+    frames = sorted((stamp_s(m), m) for _, m in poses if len(m.poses))
+    t = np.array([s for s, _ in frames])
+    p = np.array([[[q.position.x, q.position.y, q.position.z] for q in m.poses]
+                  for _, m in frames])
+    radii = np.maximum(np.array(PERSON_KEYPOINT_RADII_M), config.filter.obstacle_radius)
+    stamps, out = [], []
+    zero = np.zeros(robot.n)
+    for _, msg in states:
+        now = stamp_s(msg)
+        k = int(np.searchsorted(t, now))
+        if k == 0 or k == t.size or t[k] - t[k - 1] > MAX_GAP_S:
+            continue
+        w = (now - t[k - 1]) / (t[k] - t[k - 1])
+        person = (1.0 - w) * p[k - 1] + w * p[k]                      # (6, 3)
+        arm = robot.snapshot(np.array(msg.position), zero).positions  # (k, 3)
+        gaps = np.linalg.norm(arm[:, None] - person[None], axis=2) - arm_radii[:, None] \
+            - radii[None]
+        stamps.append(now)
+        out.append(float(np.nanmin(gaps)))
+    return np.array(stamps), np.array(out)
+
+
+def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody_is_there(
+        ros, tmp_path):
+    """No keypoint sphere touched; radii in /obstacle/state; the flange moves before and after."""
+    processes, probe = ros
+    assert isinstance(probe, RosProbe)
+    bag = person_bag(tmp_path / 'person')
+    run = Recording(probe)
+    poses = probe.record(TOPIC, PoseArray, qos_profile_sensor_data)
+    reports = probe.record('/obstacle/state', MultiDOFJointTrajectory, DEEP)
+    tracker = ("input_topics:=['']", f'pose_array_topics:=[{TOPIC}]')
+    for node in PIPELINE:
+        processes.start(node, *(tracker if node == 'obstacle_tracker' else ()))
+    for node in PIPELINE:
+        probe.parameters(node, timeout=30.0)
+    player = processes.start('bag_player', f'bag:={bag}')
+    assert probe.spin_until(lambda: player.poll() is not None, 60.0), processes.log('bag_player')
+    probe.spin_for(0.3)
+    assert player.returncode == 0, processes.log('bag_player')
+
+    stamps, distances = _clearances(run.states, poses)
+    assert distances.size > 500, processes.log('obstacle_tracker')
+    assert distances.min() > 0.0, distances.min()
+    assert distances.min() < 0.2  # the hand came close: the filter had work to do
+
+    named = [m for _, m in reports if len(m.joint_names) == 6]
+    assert named, processes.log('obstacle_tracker')
+    last = named[-1]
+    radius = {n: v.angular.x for n, v in zip(last.joint_names, last.points[0].velocities)}
+    assert radius['poses/1'] == PERSON_KEYPOINT_RADII_M[1]     # the torso's 0.2 m
+    assert radius['poses/4'] == PERSON_KEYPOINT_RADII_M[4]     # a hand's 0.08 m
+    assert any(len(m.joint_names) == 0 for _, m in reports)    # "nobody in view"
+
+    start = min(stamp_s(m) for _, m in poses)
+    flange = []
+    robot = ExperimentConfig().robot()
+    zero = np.zeros(robot.n)
+    for _, msg in run.states:
+        flange.append((stamp_s(msg) - start, robot.snapshot(np.array(msg.position),
+                                                            zero).task_position))
+    t = np.array([s for s, _ in flange])
+    x = np.array([p for _, p in flange])
+    speed = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.maximum(np.diff(t), 1e-6)
+    before = (t[1:] > 0.3) & (t[1:] < ENTERS_S - 0.1)
+    after = t[1:] > LEAVES_S + 0.5
+    assert speed[before].max() > 0.1, 'the arm waited for a person who was not there'
+    assert speed[after].max() > 0.1, 'the arm did not resume after the person left'
+    levels = {r['level'] for r in diagnostics_of(run.diagnostics, 'obstacle_tracker')}
+    print(f'\nperson on /poses live: min clearance {distances.min() * 1000:.1f} mm, '
+          f'tracker levels {sorted(levels)}')
