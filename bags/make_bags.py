@@ -289,15 +289,34 @@ def synthesize(sc: Scenario) -> Samples:
     angles = np.stack([yaw, pitch, roll], axis=1) + rng.normal(0.0, np.deg2rad(0.1), (n, 3))
     quats = Rotation.from_euler('ZYX', angles).as_quat()  # scalar last
 
+    stamps_ns, log_ns = receive_times(rng, n)
+    keep = ~dropped_frames(rng, distance_to_line(p) < 0.3)
+    return Samples(stamps_ns[keep], log_ns[keep], measured[keep], quats[keep], n)
+
+
+def receive_times(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Draw the receive latency of n frames on the 100 Hz stamp grid.
+
+    Returns:
+        (stamps_ns, log_ns): header stamps (exact 10 ms grid from EPOCH_NS) and bag log
+        times (stamp + 2 ms + Gamma(2, 1 ms), capped at 9 ms, rounded to 1 us), ns.
+    """
     latency_ms = np.clip(LATENCY_MIN_MS + rng.gamma(2.0, 1.0, n), LATENCY_MIN_MS,
                          LATENCY_MAX_MS)
     stamps_ns = EPOCH_NS + np.arange(n, dtype=np.int64) * DT_NS
     log_ns = stamps_ns + np.round(latency_ms * 1e3).astype(np.int64) * 1000
+    return stamps_ns, log_ns
 
-    # Occlusions: ~1 % single frames, plus bursts more likely near the arm's line
-    # (the arm hides markers there). The first and last frames are kept.
+
+def dropped_frames(rng: np.random.Generator, near: np.ndarray) -> np.ndarray:
+    """Draw the frames lost whole (the mask of missing frames, shape (n,)).
+
+    ~1 % single frames, plus 3-5 bursts of 3-10 frames, a burst three times more likely
+    to start where `near` is True (the arm hides markers there) and never in the first or
+    last 2 s. The first and last frames are kept.
+    """
+    n = near.shape[0]
     missing = rng.random(n) < SINGLE_DROP_PROB
-    near = distance_to_line(p) < 0.3
     weights = np.where(near, 3.0, 1.0)
     weights[: 2 * RATE_HZ] = 0.0
     weights[-2 * RATE_HZ:] = 0.0
@@ -306,8 +325,7 @@ def synthesize(sc: Scenario) -> Samples:
     for start in starts:
         missing[start:start + int(rng.integers(BURST_LENGTHS[0], BURST_LENGTHS[1] + 1))] = True
     missing[0] = missing[-1] = False
-    keep = ~missing
-    return Samples(stamps_ns[keep], log_ns[keep], measured[keep], quats[keep], n)
+    return missing
 
 
 def write_bag(folder: Path, samples: Samples) -> None:
