@@ -13,9 +13,18 @@ rebuilds identical bags. ``--out DIR`` writes them elsewhere, ``--only NAME`` on
 
 Scenario (fixed; other parts of the package use these numbers): a CR-15iA-like arm at the
 world origin (z up) whose flange moves back and forth on the line from (0.80, -0.40, 0.50)
-to (0.80, 0.40, 0.50) m. Every trajectory stays outside a vertical cylinder of radius
+to (0.80, 0.40, 0.50) m. Every box trajectory stays outside a vertical cylinder of radius
 0.45 m around the base axis, at 0.2 <= z <= 1.6 m, with speed <= 1.0 m/s and acceleration
 <= 2.8 m/s^2 (human arm motion); the script checks this before writing.
+
+The ``person_*`` bags are a whole person (SYNTHETIC too) as a marker-based full-body
+mocap suit would stream it: ``geometry_msgs/msg/PoseArray`` on ``/poses`` at 100 Hz, six
+keypoints in the order of KEYPOINTS (head, torso, left elbow, right elbow, left hand,
+right hand), NaN positions for occluded keypoints, empty arrays while nobody is in the
+tracked volume. A body model (adult dimensions, a trunk that leans, two-link arms) walks,
+turns, bends and moves its hands by minimum-jerk moves; the script checks speeds <= 2.0
+m/s, accelerations <= 10 m/s^2, segment lengths, the base keep-out cylinder (0.35 m) and
+the torso's distance from the line (>= 0.45 m) before writing.
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cbf_safety.experiment.bag_io import ResultBagWriter
+from cbf_safety.experiment.bag_io import ResultBagWriter, stamp_fields
 
 TOPIC = '/vicon/box/box'
 FRAME_ID = 'world'
@@ -328,6 +337,553 @@ def dropped_frames(rng: np.random.Generator, near: np.ndarray) -> np.ndarray:
     return missing
 
 
+# --- Person bags: a whole person tracked by a marker-based full-body mocap suit ---------
+
+PERSON_TOPIC = '/poses'
+POSE_ARRAY = 'geometry_msgs/msg/PoseArray'
+KEYPOINTS = ('head', 'torso', 'left_elbow', 'right_elbow', 'left_hand', 'right_hand')
+HEAD, TORSO, L_ELBOW, R_ELBOW, L_HAND, R_HAND = range(6)
+
+PERSON_NOISE_SIGMA_M = 0.0015  # per axis and keypoint, i.i.d. Gaussian
+VOLUME_RADIUS = 3.0  # m: the suit is tracked within this distance of the base axis
+
+# Body model of an adult, m. The trunk is a rigid line from the hip centre that leans
+# forward by the lean angle; the head and the shoulders ride on it.
+HIP_HEIGHT = 1.00  # standing
+CHEST_UP = 0.30  # hip centre -> chest centre (1.30 m high standing)
+NECK_UP = 0.45  # hip centre -> between the shoulders (1.45 m)
+HEAD_UP, HEAD_FORWARD = 0.66, 0.05  # hip centre -> head centre (1.66 m)
+SHOULDER_HALF_WIDTH = 0.19
+UPPER_ARM = 0.30  # shoulder -> elbow
+FOREARM = 0.40  # elbow -> hand (forearm and hand to the hand's centre)
+MAX_REACH = 0.69  # shoulder -> hand at most (the elbow never locks straight)
+MIN_REACH = 0.15
+BOB, SWAY = 0.02, 0.015  # m: vertical bob (twice per stride) and sideways sway of the gait
+ELBOW_POLE = (-0.35, 0.55, -0.75)  # where the elbows point: back, outward, down (yaw frame)
+REST_POSE = (0.03, 0.06, -0.63)  # hand from its shoulder, hanging: forward, outward, up
+CARRY_POSE = (0.32, -0.10, -0.42)  # hand from its shoulder, holding a part in front
+
+# What the script checks before writing a person bag.
+PERSON_MAX_SPEED = 2.0  # m/s, every keypoint (ISO 13855's hand/approach speed K)
+PERSON_MAX_ACCEL = 10.0  # m/s^2, every keypoint
+WALK_SPEEDS = ((1.0, 1.4), (1.6, 2.0))  # m/s, cruise speeds allowed: normal, brisk
+PERSON_BASE_RADIUS = 0.35  # m, nothing of the person nearer the base axis
+TORSO_LINE_DISTANCE = 0.45  # m, horizontal distance of the torso from the flange line
+SEGMENT_TOLERANCE = 0.02  # m, measured segment lengths vs the model's
+
+# Occlusion of single keypoints (NaN in an array that keeps its six poses).
+KEYPOINT_DROP_PROB = (0.002, 0.002, 0.004, 0.004, 0.006, 0.006)  # per frame
+KEYPOINT_BURST_RATE = (0.02, 0.02, 0.10, 0.10, 0.30, 0.30)  # bursts per tracked second
+KEYPOINT_BURSTS = (3, 15)  # frames, inclusive
+
+
+@dataclass(frozen=True)
+class Walk:
+    """The person walks in a straight line from where they are to `to`.
+
+    The speed ramps up from rest over `ramp` s (the minimum-jerk profile as a speed
+    fraction), cruises at `speed`, and ramps down to rest at `to`.
+
+    Attributes:
+        t: Start, s.
+        to: Where the hip centre ends, (x, y), m.
+        speed: Cruise speed, m/s (within WALK_SPEEDS).
+        ramp: Time to reach (and to shed) the cruise speed, s.
+        arm_swing: Fore-aft swing of a hanging ('rest') hand at full stride, +- m.
+    """
+
+    t: float
+    to: tuple[float, float]
+    speed: float
+    ramp: float = 1.2
+    arm_swing: float = 0.10
+
+
+@dataclass(frozen=True)
+class Key:
+    """A body channel (yaw, deg; lean, deg; hip height, m) moves to `value` in [t, t + dur]."""
+
+    t: float
+    dur: float
+    value: float
+
+
+@dataclass(frozen=True)
+class Reach:
+    """A hand moves (minimum jerk) in [t, t + dur] to `to` and stays there.
+
+    `to` is a world point (x, y, z), m, or a pose that moves with the body: 'rest' (hanging
+    at the side, swinging while walking) or 'carry' (in front of the belly, holding a part).
+    """
+
+    t: float
+    dur: float
+    to: tuple[float, float, float] | str
+
+
+@dataclass(frozen=True)
+class PersonScenario:
+    """A person bag: where the person starts, their walks, body keys and hand moves."""
+
+    name: str
+    seed: int
+    duration_s: float
+    start: tuple[float, float]  # hip centre (x, y), m, standing, hands at 'rest'
+    yaw: float  # heading at the start, deg (0: facing +x)
+    walks: tuple[Walk, ...]
+    turns: tuple[Key, ...]  # yaw, deg
+    leans: tuple[Key, ...]  # forward bend of the trunk at the hips, deg
+    hips: tuple[Key, ...]  # hip centre height, m (knees bent below HIP_HEIGHT)
+    left: tuple[Reach, ...]
+    right: tuple[Reach, ...]
+    summary: str
+
+
+# Where the person of person_works_beside stands to work (hip centre), and the points on
+# their bench (to the right of the robot's line, seen from the front) their hands work at.
+_WORK_SPOT = (1.46, 0.70)
+_BENCH_L, _BENCH_R = (1.12, 1.09, 0.86), (1.47, 1.22, 0.86)
+# Where the person of person_hands_over stands, and the cart at their left they take parts
+# from (the points their hands grip them at).
+_HANDOVER_SPOT = (1.53, -0.02)
+_CART_L, _CART_R = (1.67, -0.62, 0.80), (1.29, -0.59, 0.80)
+
+PERSON_SCENARIOS = (
+    PersonScenario(
+        name='person_works_beside', seed=20240711, duration_s=40.0,
+        start=(2.75, 2.90), yaw=239.6,
+        summary='walks up, works at a bench beside the robot and reaches into its '
+                'workspace five times (one hand onto the line, both hands, one hand '
+                'toward it), then leaves the way they came',
+        walks=(Walk(0.6, _WORK_SPOT, 1.2), Walk(34.4, (2.75, 2.95), 1.2)),
+        turns=(Key(3.4, 1.5, 110.0),
+               Key(8.4, 1.5, 195.0), Key(11.5, 1.5, 110.0),
+               Key(14.6, 1.5, 195.0), Key(17.9, 1.5, 110.0),
+               Key(20.2, 1.5, 205.0), Key(23.2, 1.5, 110.0),
+               Key(26.2, 1.5, 195.0), Key(30.9, 1.5, 110.0),
+               Key(33.6, 1.4, 60.17)),
+        leans=(Key(4.6, 0.8, 20.0),
+               Key(8.6, 1.3, 55.0), Key(11.2, 1.2, 20.0),
+               Key(14.8, 1.3, 55.0), Key(17.6, 1.2, 20.0),
+               Key(20.4, 1.3, 55.0), Key(22.9, 1.2, 20.0),
+               Key(26.4, 1.3, 45.0), Key(28.3, 0.8, 55.0), Key(30.6, 1.2, 20.0),
+               Key(33.2, 1.0, 0.0)),
+        hips=(Key(8.6, 1.3, 0.88), Key(11.2, 1.2, 1.0),
+              Key(14.8, 1.3, 0.88), Key(17.6, 1.2, 1.0),
+              Key(20.4, 1.3, 0.88), Key(22.9, 1.2, 1.0),
+              Key(26.4, 1.3, 0.92), Key(28.3, 0.8, 0.88), Key(30.6, 1.2, 1.0)),
+        left=(Reach(4.8, 0.9, _BENCH_L), Reach(6.2, 0.6, (1.20, 1.14, 0.90)),
+              Reach(7.4, 0.5, (1.14, 1.10, 0.87)),
+              Reach(8.7, 1.4, (0.83, 0.30, 0.56)),  # 1: onto the line
+              Reach(10.9, 0.9, 'rest'), Reach(12.2, 0.9, _BENCH_L),
+              Reach(13.4, 0.6, (1.18, 1.12, 0.88)),
+              Reach(14.9, 1.4, (0.84, 0.33, 0.57)),  # 2: both hands
+              Reach(17.3, 0.9, 'rest'), Reach(18.5, 0.9, _BENCH_L),
+              Reach(19.5, 0.6, (1.20, 1.14, 0.90)),
+              Reach(20.2, 0.9, 'rest'),
+              Reach(23.9, 0.9, _BENCH_L), Reach(25.3, 0.6, (1.18, 1.12, 0.88)),
+              Reach(26.5, 1.3, (0.90, 0.22, 0.66)),  # 4: toward the line
+              Reach(28.3, 0.8, (0.83, 0.28, 0.56)),  # 5: onto it, both hands
+              Reach(30.3, 0.9, 'rest'), Reach(31.6, 0.9, _BENCH_L),
+              Reach(32.6, 0.5, (1.18, 1.12, 0.88)),
+              Reach(33.2, 0.8, 'rest')),
+        right=(Reach(4.8, 0.9, _BENCH_R), Reach(6.6, 0.6, (1.40, 1.18, 0.88)),
+               Reach(8.4, 0.9, 'rest'),
+               Reach(12.3, 0.9, _BENCH_R), Reach(13.6, 0.6, (1.44, 1.26, 0.87)),
+               Reach(14.9, 1.4, (0.87, 0.47, 0.60)),  # 2: both hands
+               Reach(17.3, 0.9, 'rest'), Reach(18.6, 0.9, _BENCH_R),
+               Reach(20.5, 1.4, (0.86, 0.40, 0.58)),  # 3: one hand at the line's end
+               Reach(22.6, 0.9, 'rest'), Reach(23.9, 0.9, _BENCH_R),
+               Reach(24.9, 0.6, (1.42, 1.20, 0.90)),
+               Reach(26.2, 0.9, 'rest'),
+               Reach(28.3, 1.1, (0.88, 0.45, 0.62)),  # 5: both hands
+               Reach(30.3, 0.9, 'rest'), Reach(31.6, 0.9, _BENCH_R),
+               Reach(33.2, 0.8, 'rest'))),
+    PersonScenario(
+        name='person_hands_over', seed=20240712, duration_s=30.0,
+        start=(3.70, -1.60), yaw=143.9,
+        summary='walks up carrying a part and hands it over at the flange, three times '
+                '(holding the hand on the line 1.5, 1.3, 1.8 s), taking the next part '
+                'from a cart in between, then leaves',
+        walks=(Walk(0.5, _HANDOVER_SPOT, 1.2, arm_swing=0.0),
+               Walk(25.2, (3.45, 1.95), 1.2)),
+        turns=(Key(3.3, 1.2, 190.0),
+               Key(8.6, 1.0, 265.0), Key(11.6, 1.0, 188.0),
+               Key(16.5, 1.0, 265.0), Key(19.5, 1.0, 170.0),
+               Key(24.6, 1.0, 45.74)),
+        leans=(Key(4.7, 1.2, 55.0), Key(7.7, 1.2, 0.0),
+               Key(9.4, 0.8, 35.0), Key(10.9, 1.0, 0.0),
+               Key(12.8, 1.2, 55.0), Key(15.6, 1.2, 0.0),
+               Key(17.3, 0.8, 35.0), Key(18.8, 1.0, 0.0),
+               Key(20.7, 1.2, 55.0), Key(24.0, 1.2, 0.0)),
+        hips=(Key(4.7, 1.2, 0.88), Key(7.7, 1.2, 1.0),
+              Key(9.4, 0.8, 0.95), Key(10.9, 1.0, 1.0),
+              Key(12.8, 1.2, 0.88), Key(15.6, 1.2, 1.0),
+              Key(17.3, 0.8, 0.95), Key(18.8, 1.0, 1.0),
+              Key(20.7, 1.2, 0.88), Key(24.0, 1.2, 1.0)),
+        left=(Reach(0.0, 0.6, 'carry'), Reach(4.8, 0.8, 'rest'),
+              Reach(9.6, 1.0, _CART_L), Reach(10.9, 0.8, 'carry'),
+              Reach(12.9, 0.8, 'rest'),
+              Reach(17.5, 1.0, _CART_L), Reach(18.8, 0.8, 'carry'),
+              Reach(20.8, 1.2, (0.84, -0.06, 0.56)),  # 3: the left hand on the line
+              Reach(23.8, 0.9, 'rest')),
+        right=(Reach(0.0, 0.6, 'carry'),
+               Reach(4.8, 1.2, (0.84, 0.04, 0.56)),  # 1
+               Reach(7.5, 0.9, 'rest'),
+               Reach(9.6, 1.0, _CART_R), Reach(10.9, 0.8, 'carry'),
+               Reach(12.9, 1.2, (0.85, -0.06, 0.58)),  # 2
+               Reach(15.4, 0.9, 'rest'),
+               Reach(17.5, 1.0, _CART_R), Reach(18.8, 0.8, 'carry'),
+               Reach(20.8, 0.8, 'rest'))),
+    PersonScenario(
+        name='person_walks_past', seed=20240713, duration_s=20.0,
+        start=(1.32, -4.30), yaw=90.0,
+        summary='walks briskly past the front of the cell carrying a tote (cruise '
+                '1.85 m/s), puts it down outside, walks back a little farther out, '
+                'arms swinging (1.6 m/s)',
+        walks=(Walk(1.5, (1.32, 4.30), 1.85, ramp=1.5, arm_swing=0.0),
+               Walk(9.8, (1.60, -4.30), 1.6, ramp=1.5, arm_swing=0.05)),
+        turns=(Key(7.9, 1.6, 271.86),),
+        leans=(), hips=(),
+        left=(Reach(0.0, 0.6, 'carry'), Reach(8.2, 0.8, 'rest')),
+        right=(Reach(0.0, 0.6, 'carry'), Reach(8.2, 0.8, 'rest'))),
+)
+
+
+def _keyed(t: np.ndarray, start: float, keys: tuple[Key, ...], what: str) -> np.ndarray:
+    """Return a body channel on the grid: `start`, then minimum-jerk moves to each key."""
+    out = np.full(t.shape, float(start))
+    value, end = float(start), -np.inf
+    for key in keys:
+        if key.dur <= 0 or key.t < end - 1e-9:
+            raise SystemExit(f'{what}: the key at {key.t} s overlaps the one before')
+        s, _, _ = _min_jerk(np.clip((t - key.t) / key.dur, 0.0, 1.0))
+        out += (key.value - value) * s
+        value, end = key.value, key.t + key.dur
+    return out
+
+
+def _ramp_distance(u: np.ndarray) -> np.ndarray:
+    """Return the integral of the minimum-jerk s over [0, u] (the distance of a speed ramp)."""
+    return u**4 * (2.5 - 3 * u + u**2)
+
+
+def _walks(sc: PersonScenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the hip centre's (x, y), its walking speed and the arm-swing amplitude."""
+    a = np.asarray(sc.start, dtype=float)
+    xy = np.tile(a, (t.shape[0], 1))
+    speed, swing = np.zeros_like(t), np.zeros_like(t)
+    end = -np.inf
+    for w in sc.walks:
+        b = np.asarray(w.to, dtype=float)
+        d = float(np.linalg.norm(b - a))
+        if not any(lo <= w.speed <= hi for lo, hi in WALK_SPEEDS):
+            raise SystemExit(f'{sc.name}: the walk at {w.t} s: {w.speed} m/s is outside '
+                             f'the walking speeds {WALK_SPEEDS}')
+        if w.t < end - 1e-9 or d < w.speed * w.ramp:
+            raise SystemExit(f'{sc.name}: the walk at {w.t} s overlaps the one before or '
+                             'is too short to reach its speed')
+        duration = d / w.speed + w.ramp
+        tau = t - w.t
+        up = np.clip(tau / w.ramp, 0.0, 1.0)
+        down = np.clip((duration - tau) / w.ramp, 0.0, 1.0)
+        fraction = _min_jerk(up)[0] * _min_jerk(down)[0]
+        dist = np.where(tau <= duration - w.ramp,
+                        w.speed * (w.ramp * _ramp_distance(up) + np.clip(tau - w.ramp, 0, None)),
+                        d - w.speed * w.ramp * _ramp_distance(down))
+        xy += dist[:, None] * ((b - a) / d)
+        speed += w.speed * fraction
+        swing += w.arm_swing * _gait_gain(w.speed * fraction)
+        a, end = b, w.t + duration
+    return xy, speed, swing
+
+
+def _gait_gain(speed: np.ndarray) -> np.ndarray:
+    """Return how much of the gait's bob, sway and arm swing a walking speed has (0 ... 1)."""
+    return _min_jerk(np.clip(speed / 1.0, 0.0, 1.0))[0]
+
+
+@dataclass(frozen=True)
+class Body:
+    """Noise-free motion of a person scenario on the 100 Hz grid."""
+
+    t: np.ndarray  # (N,) s from the start
+    keypoints: np.ndarray  # (N, 6, 3) in KEYPOINTS order, m
+    shoulders: np.ndarray  # (N, 2, 3) left, right, m (modelled, not published)
+    forward: np.ndarray  # (N, 3) unit vector of the heading
+    walk_speed: np.ndarray  # (N,) speed of the walks (without bob and sway), m/s
+
+
+def _elbow(shoulder: np.ndarray, hand: np.ndarray, pole: np.ndarray, t: np.ndarray,
+           what: str) -> np.ndarray:
+    """Place the elbow (two-link arm, UPPER_ARM and FOREARM) on the side `pole` points to."""
+    v = hand - shoulder
+    reach = np.linalg.norm(v, axis=1)
+    bad = (reach > MAX_REACH) | (reach < MIN_REACH)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise SystemExit(f'{what} is {reach[i]:.3f} m from its shoulder at {t[i]:.2f} s '
+                         f'(reach {MIN_REACH}-{MAX_REACH} m)')
+    u = v / reach[:, None]
+    w = pole - np.sum(pole * u, axis=1)[:, None] * u
+    w_norm = np.linalg.norm(w, axis=1)
+    if w_norm.min() < 0.1:
+        raise SystemExit(f'{what}: the arm points along the elbow direction')
+    w /= w_norm[:, None]
+    cos_a = (UPPER_ARM**2 + reach**2 - FOREARM**2) / (2 * UPPER_ARM * reach)
+    return shoulder + UPPER_ARM * (cos_a[:, None] * u + np.sqrt(1 - cos_a**2)[:, None] * w)
+
+
+def person_trajectory(sc: PersonScenario) -> Body:
+    """Return the noise-free keypoints of a person scenario on the 100 Hz grid.
+
+    The hip centre walks (Walk) and turns (yaw keys), the trunk leans forward and the
+    knees bend (lean and hip keys), the gait adds a vertical bob, a sideways sway and
+    the hanging hands' swing, and each hand moves to world points or body poses
+    (Reach); the elbows follow by two-link inverse kinematics.
+
+    Raises:
+        SystemExit: Keys overlap, a walk is too short or at no walking speed, or a
+            hand is out of its arm's reach.
+    """
+    n = int(round(sc.duration_s * RATE_HZ)) + 1
+    t = np.arange(n) / RATE_HZ
+    xy, speed, swing = _walks(sc, t)
+    yaw = np.deg2rad(_keyed(t, sc.yaw, sc.turns, f'{sc.name} turns'))
+    lean = np.deg2rad(_keyed(t, 0.0, sc.leans, f'{sc.name} leans'))
+    hip_z = _keyed(t, HIP_HEIGHT, sc.hips, f'{sc.name} hips')
+    gain = _gait_gain(speed)
+    phase = 2 * np.pi * np.cumsum(speed / (0.75 + 0.5 * speed)) / RATE_HZ  # stride length
+    zero = np.zeros_like(t)
+    fwd = np.stack([np.cos(yaw), np.sin(yaw), zero], axis=1)
+    left = np.stack([-np.sin(yaw), np.cos(yaw), zero], axis=1)
+    up = np.array([0.0, 0.0, 1.0])
+    hip = (np.stack([xy[:, 0], xy[:, 1], hip_z], axis=1)
+           + (BOB * gain * np.cos(2 * phase))[:, None] * up
+           + (SWAY * gain * np.sin(phase))[:, None] * left)
+    trunk = np.cos(lean)[:, None] * up + np.sin(lean)[:, None] * fwd
+    normal = np.cos(lean)[:, None] * fwd - np.sin(lean)[:, None] * up
+    chest = hip + CHEST_UP * trunk
+    neck = hip + NECK_UP * trunk
+    head = hip + HEAD_UP * trunk + HEAD_FORWARD * normal
+    shoulders = np.stack([neck + SHOULDER_HALF_WIDTH * left,
+                          neck - SHOULDER_HALF_WIDTH * left], axis=1)
+    swing_offset = swing * np.sin(phase)
+    elbows, hands = [], []
+    for side, sign, reaches in ((0, 1.0, sc.left), (1, -1.0, sc.right)):
+        shoulder, out = shoulders[:, side], sign * left
+        what = f'{sc.name}: the {("left", "right")[side]} hand'
+
+        def pose(to: tuple[float, float, float] | str) -> np.ndarray:
+            """Return where `to` is on the grid: a body pose of this hand or a point."""
+            if to == 'rest':
+                fore, side_off, height = REST_POSE
+                return (shoulder + (fore + sign * swing_offset)[:, None] * fwd
+                        + side_off * out + height * up)
+            if to == 'carry':
+                fore, side_off, height = CARRY_POSE
+                return shoulder + fore * fwd + side_off * out + height * up
+            if isinstance(to, str):
+                raise SystemExit(f'{what}: unknown pose {to!r}')
+            return np.broadcast_to(np.asarray(to, dtype=float), shoulder.shape)
+
+        hand, end = pose('rest'), -np.inf
+        for r in reaches:
+            if r.dur <= 0 or r.t < end - 1e-9:
+                raise SystemExit(f'{what}: the move at {r.t} s overlaps the one before')
+            s, _, _ = _min_jerk(np.clip((t - r.t) / r.dur, 0.0, 1.0))
+            hand = hand + s[:, None] * (pose(r.to) - hand)
+            end = r.t + r.dur
+        pole = ELBOW_POLE[0] * fwd + ELBOW_POLE[1] * out + ELBOW_POLE[2] * up
+        elbows.append(_elbow(shoulder, hand, pole / np.linalg.norm(pole, axis=1)[:, None],
+                             t, what))
+        hands.append(hand)
+    keypoints = np.stack([head, chest, elbows[0], elbows[1], hands[0], hands[1]], axis=1)
+    return Body(t, keypoints, shoulders, fwd, speed)
+
+
+def horizontal_line_distance(p: np.ndarray) -> np.ndarray:
+    """Return the distance of points (N, 3) to the nominal line segment, horizontally, m."""
+    level = np.full((p.shape[0], 1), LINE_START[2])
+    return distance_to_line(np.concatenate([p[:, :2], level], axis=1))
+
+
+def keypoint_distances(keypoints: np.ndarray) -> dict[str, np.ndarray]:
+    """Return the published segments' lengths, m: elbow-hand (N, 2), head-torso, torso-elbow.
+
+    NaN where a keypoint is NaN (occluded).
+    """
+    elbows, hands = keypoints[:, [L_ELBOW, R_ELBOW]], keypoints[:, [L_HAND, R_HAND]]
+    return {
+        'elbow_hand': np.linalg.norm(hands - elbows, axis=2),
+        'head_torso': np.linalg.norm(keypoints[:, HEAD] - keypoints[:, TORSO], axis=1),
+        'torso_elbow': np.linalg.norm(elbows - keypoints[:, TORSO, None], axis=2),
+    }
+
+
+HEAD_TORSO = float(np.hypot(HEAD_UP - CHEST_UP, HEAD_FORWARD))  # m, rigid on the trunk
+TORSO_SHOULDER = float(np.hypot(NECK_UP - CHEST_UP, SHOULDER_HALF_WIDTH))
+
+
+def segment_problems(keypoints: np.ndarray, tolerance: float) -> list[str]:
+    """Check the published segments against the body model; return what is off.
+
+    Elbow-hand must be FOREARM and head-torso HEAD_TORSO within `tolerance`; torso-elbow
+    (the shoulder turns in between) within the range the model allows, widened by it.
+    """
+    lengths = keypoint_distances(keypoints)
+    problems = []
+    for name, nominal in (('elbow_hand', FOREARM), ('head_torso', HEAD_TORSO)):
+        error = np.nanmax(np.abs(lengths[name] - nominal))
+        if error > tolerance:
+            problems.append(f'{name} off its {nominal:.3f} m by {error:.3f} m')
+    lo, hi = UPPER_ARM - TORSO_SHOULDER - tolerance, UPPER_ARM + TORSO_SHOULDER + tolerance
+    te = lengths['torso_elbow']
+    if np.nanmin(te) < lo or np.nanmax(te) > hi:
+        problems.append(f'torso_elbow in [{np.nanmin(te):.3f}, {np.nanmax(te):.3f}] m')
+    return problems
+
+
+def check_person(sc: PersonScenario, body: Body) -> dict[str, float]:
+    """Check the human-motion and keep-out limits of a person's noise-free motion.
+
+    Returns:
+        Figures for the report: peak speeds (walk, torso, head, hands, elbows), m/s;
+        peak accelerations, m/s^2; the closest hand-line distance, m; the torso's smallest
+        horizontal distance to the line, m; the smallest distance of any part of the body
+        to the base axis, m; the head's top height, m.
+
+    Raises:
+        SystemExit: A limit is violated.
+    """
+    kp, dt = body.keypoints, 1.0 / RATE_HZ
+    v = np.gradient(kp, dt, axis=0)
+    speed = np.linalg.norm(v, axis=2)
+    accel = np.linalg.norm(np.gradient(v, dt, axis=0), axis=2)
+    n = kp.shape[0]
+    hand_line = distance_to_line(kp[:, [L_HAND, R_HAND]].reshape(-1, 3)).reshape(n, 2)
+    elbows, hands = kp[:, [L_ELBOW, R_ELBOW]], kp[:, [L_HAND, R_HAND]]
+    limbs = [body.shoulders + f * (elbows - body.shoulders) for f in np.linspace(0, 1, 5)]
+    limbs += [elbows + f * (hands - elbows) for f in np.linspace(0, 1, 5)]
+    parts = np.concatenate([kp, *limbs], axis=1)
+    figures = {
+        'walk_speed': float(body.walk_speed.max()),
+        'torso_speed': float(speed[:, TORSO].max()),
+        'head_speed': float(speed[:, HEAD].max()),
+        'hand_speed': float(speed[:, [L_HAND, R_HAND]].max()),
+        'elbow_speed': float(speed[:, [L_ELBOW, R_ELBOW]].max()),
+        'peak_accel': float(accel.max()),
+        'hand_accel': float(accel[:, [L_HAND, R_HAND]].max()),
+        'hand_line': float(hand_line.min()),
+        'torso_line': float(horizontal_line_distance(kp[:, TORSO]).min()),
+        'min_radius': float(np.hypot(parts[..., 0], parts[..., 1]).min()),
+        'head_top': float(kp[:, HEAD, 2].max()),
+        'z_min': float(kp[..., 2].min()),
+    }
+    problems = []
+    if speed.max() > PERSON_MAX_SPEED + 1e-3:
+        k = int(np.argmax(speed.max(axis=0)))
+        problems.append(f'{KEYPOINTS[k]} at {speed.max():.3f} m/s')
+    if accel.max() > PERSON_MAX_ACCEL + 0.05:
+        k = int(np.argmax(accel.max(axis=0)))
+        problems.append(f'{KEYPOINTS[k]} at {accel.max():.2f} m/s^2')
+    if figures['min_radius'] < PERSON_BASE_RADIUS:
+        problems.append(f'{figures["min_radius"]:.3f} m from the base axis')
+    if figures['torso_line'] < TORSO_LINE_DISTANCE:
+        i = int(np.argmin(horizontal_line_distance(kp[:, TORSO])))
+        problems.append(f'torso {figures["torso_line"]:.3f} m from the line at {body.t[i]:.2f} s')
+    if figures['z_min'] < 0.1:
+        problems.append(f'a keypoint at z = {figures["z_min"]:.2f} m')
+    radius = np.hypot(kp[[0, -1], :, 0], kp[[0, -1], :, 1])
+    if radius.min() <= VOLUME_RADIUS + 0.05:
+        problems.append('the person does not start and end outside the tracked volume')
+    model = [np.linalg.norm(elbows - body.shoulders, axis=2) - UPPER_ARM,
+             np.linalg.norm(body.shoulders - kp[:, TORSO, None], axis=2) - TORSO_SHOULDER]
+    if max(np.abs(e).max() for e in model) > 1e-9:
+        problems.append('shoulder-elbow or torso-shoulder off the model')
+    problems += segment_problems(kp, 1e-9)
+    if problems:
+        raise SystemExit(f'{sc.name}: ' + '; '.join(problems))
+    return figures
+
+
+@dataclass(frozen=True)
+class PersonSamples:
+    """What a person bag holds: one PoseArray per frame that was not lost."""
+
+    stamps_ns: np.ndarray  # (M,) header stamps
+    log_ns: np.ndarray  # (M,) bag receive times
+    positions: np.ndarray  # (M, 6, 3) measured keypoints, m; NaN where not seen
+    tracked: np.ndarray  # (M,) someone in the volume: six poses; else an empty array
+    inside: np.ndarray  # (M, 6) the keypoint is in the tracked volume (NaN if occluded)
+    n_frames: int  # frames on the 100 Hz grid, incl. the lost ones
+
+
+def _occlusions(rng: np.random.Generator, body: Body, inside: np.ndarray) -> np.ndarray:
+    """Draw which keypoints are hidden in which frames (N, 6), among those in the volume.
+
+    Per keypoint: single-frame dropouts, plus bursts of 3-15 frames (Poisson count at
+    KEYPOINT_BURST_RATE per second in the volume), a burst four times as likely to start
+    while the keypoint is within 0.3 m of the line (the arm hides it) and three times
+    while it is behind the torso (an arm swung back).
+    """
+    kp = body.keypoints
+    n = kp.shape[0]
+    near_arm = distance_to_line(kp.reshape(-1, 3)).reshape(n, 6) < 0.3
+    behind = np.sum((kp - kp[:, TORSO, None]) * body.forward[:, None], axis=2) < -0.02
+    hidden = np.zeros((n, 6), dtype=bool)
+    for k in range(6):
+        hidden[:, k] = rng.random(n) < KEYPOINT_DROP_PROB[k]
+        weights = inside[:, k] * (1.0 + 3.0 * near_arm[:, k] + 2.0 * behind[:, k])
+        n_bursts = min(int(rng.poisson(KEYPOINT_BURST_RATE[k] * inside[:, k].sum() / RATE_HZ)),
+                       int(np.count_nonzero(weights)))
+        if n_bursts == 0:
+            continue
+        starts = rng.choice(n, size=n_bursts, replace=False, p=weights / weights.sum())
+        for start in starts:
+            length = int(rng.integers(KEYPOINT_BURSTS[0], KEYPOINT_BURSTS[1] + 1))
+            hidden[start:start + length, k] = True
+    return hidden
+
+
+def synthesize_person(sc: PersonScenario) -> PersonSamples:
+    """Add noise, the tracked volume, occlusions, latency and lost frames to a person."""
+    body = person_trajectory(sc)
+    check_person(sc, body)
+    rng = np.random.default_rng(sc.seed)
+    kp = body.keypoints
+    n = kp.shape[0]
+    measured = kp + rng.normal(0.0, PERSON_NOISE_SIGMA_M, size=kp.shape)
+    inside = np.hypot(kp[..., 0], kp[..., 1]) <= VOLUME_RADIUS
+    visible = inside & ~_occlusions(rng, body, inside)
+    measured[~visible] = np.nan
+    stamps_ns, log_ns = receive_times(rng, n)
+    hands = kp[:, [L_HAND, R_HAND]].reshape(-1, 3)
+    keep = ~dropped_frames(rng, (distance_to_line(hands).reshape(n, 2) < 0.3).any(axis=1))
+    problems = segment_problems(measured, SEGMENT_TOLERANCE)
+    if problems:
+        raise SystemExit(f'{sc.name} (measured): ' + '; '.join(problems))
+    return PersonSamples(stamps_ns[keep], log_ns[keep], measured[keep],
+                         inside[keep].any(axis=1), inside[keep], n)
+
+
+def write_person_bag(folder: Path, samples: PersonSamples) -> None:
+    """Write the samples as a rosbag2 MCAP folder (PoseArray on /poses, frame 'world')."""
+    with ResultBagWriter(folder) as bag:
+        bag.add_topic(PERSON_TOPIC, POSE_ARRAY)
+        store = bag.typestore
+        pose, point = store.types['geometry_msgs/msg/Pose'], store.types['geometry_msgs/msg/Point']
+        quaternion = store.types['geometry_msgs/msg/Quaternion']
+        for stamp, log, positions, tracked in zip(samples.stamps_ns, samples.log_ns,
+                                                  samples.positions, samples.tracked):
+            poses = [pose(position=point(x=float(x), y=float(y), z=float(z)),
+                          orientation=quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+                     for x, y, z in positions] if tracked else []
+            bag.write(PERSON_TOPIC, int(log), bag.message(
+                POSE_ARRAY, header={'stamp': stamp_fields(int(stamp)), 'frame_id': FRAME_ID},
+                poses=poses))
+
+
 def write_bag(folder: Path, samples: Samples) -> None:
     """Write the samples as a rosbag2 MCAP folder (TransformStamped on /vicon/box/box)."""
     with ResultBagWriter(folder) as bag:
@@ -339,14 +895,17 @@ def write_bag(folder: Path, samples: Samples) -> None:
 
 def build(name: str, out_dir: Path) -> dict[str, float]:
     """Build one bag into out_dir/name (replacing an existing bag there); return figures."""
-    sc = next((s for s in SCENARIOS if s.name == name), None)
+    scenarios = {s.name: s for s in (*SCENARIOS, *PERSON_SCENARIOS)}
+    sc = scenarios.get(name)
     if sc is None:
-        raise SystemExit(f'unknown bag {name!r}; known: {", ".join(s.name for s in SCENARIOS)}')
+        raise SystemExit(f'unknown bag {name!r}; known: {", ".join(scenarios)}')
     folder = out_dir / name
     if folder.exists():
         if not (folder / 'metadata.yaml').is_file():
             raise SystemExit(f'{folder} exists and is not a bag; not touching it')
         shutil.rmtree(folder)
+    if isinstance(sc, PersonScenario):
+        return _build_person(sc, folder)
     samples = synthesize(sc)
     write_bag(folder, samples)
     t, p = true_trajectory(sc)
@@ -360,6 +919,32 @@ def build(name: str, out_dir: Path) -> dict[str, float]:
     return figures
 
 
+def _build_person(sc: PersonScenario, folder: Path) -> dict[str, float]:
+    """Build a person bag into folder; return check_person's figures and the counts.
+
+    The counts: frames on the grid, messages, lost frames, empty arrays, the longest run
+    of lost frames, and the occluded share of head/torso, elbows and hands (NaN while in
+    the tracked volume, in the six-pose arrays).
+    """
+    samples = synthesize_person(sc)
+    write_person_bag(folder, samples)
+    figures = check_person(sc, person_trajectory(sc))
+    inside = samples.inside[samples.tracked]
+    occluded = np.isnan(samples.positions[samples.tracked, :, 0]) & inside
+    hidden = occluded.sum(axis=0) / inside.sum(axis=0)
+    gaps = np.diff(samples.stamps_ns) // DT_NS - 1
+    figures.update(
+        duration=sc.duration_s, frames=float(samples.n_frames),
+        messages=float(samples.stamps_ns.shape[0]),
+        missing=float(samples.n_frames - samples.stamps_ns.shape[0]),
+        empty=float(np.count_nonzero(~samples.tracked)), longest_gap=float(gaps.max()),
+        hidden_body=float(hidden[[HEAD, TORSO]].mean()),
+        hidden_elbows=float(hidden[[L_ELBOW, R_ELBOW]].mean()),
+        hidden_hands=float(hidden[[L_HAND, R_HAND]].mean()),
+        size_kb=sum(f.stat().st_size for f in folder.iterdir()) / 1024)
+    return figures
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: build all (or --only) bags into --out (default: this folder)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -368,15 +953,38 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--only', nargs='+', metavar='NAME',
                         help='build only these bags')
     args = parser.parse_args(argv)
-    names = args.only or [s.name for s in SCENARIOS]
+    people = {s.name for s in PERSON_SCENARIOS}
+    names = args.only or [s.name for s in (*SCENARIOS, *PERSON_SCENARIOS)]
+    known = {s.name for s in SCENARIOS} | people
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise SystemExit(f'unknown bag(s) {", ".join(unknown)}; known: {", ".join(sorted(known))}')
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f'{"bag":18s} {"dur s":>6s} {"frames":>6s} {"miss":>5s} {"gap":>4s} '
-          f'{"v_max":>6s} {"a_max":>6s} {"r_min":>6s} {"d_line":>6s} {"kB":>6s}')
-    for name in names:
+    boxes = [n for n in names if n not in people]
+    if boxes:
+        print(f'{"bag":18s} {"dur s":>6s} {"frames":>6s} {"miss":>5s} {"gap":>4s} '
+              f'{"v_max":>6s} {"a_max":>6s} {"r_min":>6s} {"d_line":>6s} {"kB":>6s}')
+    for name in boxes:
         f = build(name, args.out)
         print(f'{name:18s} {f["duration"]:6.1f} {f["frames"]:6.0f} {f["missing"]:5.0f} '
               f'{f["longest_gap"]:4.0f} {f["peak_speed"]:6.3f} {f["peak_accel"]:6.2f} '
               f'{f["min_radius"]:6.3f} {f["min_line_distance"]:6.3f} {f["size_kb"]:6.0f}')
+    persons = [n for n in names if n in people]
+    if persons:
+        if boxes:
+            print()
+        print(f'{"bag":20s} {"dur s":>5s} {"msgs":>5s} {"miss":>4s} {"gap":>3s} {"empty":>5s} '
+              f'{"nan%":>14s} {"d_hand":>6s} {"d_tors":>6s} {"v_walk":>6s} {"v_tors":>6s} '
+              f'{"v_hand":>6s} {"a_max":>5s} {"r_min":>5s} {"kB":>4s}')
+    for name in persons:
+        f = build(name, args.out)
+        nan = (f'{100 * f["hidden_body"]:4.1f} {100 * f["hidden_elbows"]:4.1f} '
+               f'{100 * f["hidden_hands"]:4.1f}')
+        print(f'{name:20s} {f["duration"]:5.1f} {f["messages"]:5.0f} {f["missing"]:4.0f} '
+              f'{f["longest_gap"]:3.0f} {f["empty"]:5.0f} {nan:>14s} {f["hand_line"]:6.3f} '
+              f'{f["torso_line"]:6.3f} {f["walk_speed"]:6.2f} {f["torso_speed"]:6.2f} '
+              f'{f["hand_speed"]:6.2f} {f["peak_accel"]:5.1f} {f["min_radius"]:5.2f} '
+              f'{f["size_kb"]:4.0f}')
     return 0
 
 
