@@ -114,7 +114,7 @@ def plot_compare(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                                                               bar.get_height()),
                                        ha='center', va='top', fontsize=7)
         panel.axhline(0.0, color='black', lw=0.8)
-        panel.set_xticks(x, bags, fontsize=8)
+        panel.set_xticks(x, bags, fontsize=8, rotation=20, ha='right')
         panel.set_ylabel(label)
         panel.grid(axis='y', alpha=0.3)
     axes[0, 0].legend(fontsize=8)
