@@ -44,6 +44,9 @@ safety_filter:
     a_max: 3.0                # [m/s^2]
     control_points: [upper_arm_mid, elbow, forearm_mid, wrist, flange]
     control_point_radii: [0.12, 0.12, 0.1, 0.1, 0.08]   # [m]
+    capsule_starts: [upper_arm_mid, elbow, forearm_mid, wrist]   # link capsules between
+    capsule_ends: [elbow, forearm_mid, wrist, flange]             # control points; [''] = none
+    capsule_radii: [0.12, 0.1, 0.1, 0.08]   # [m]
     obstacle_radius: 0.05     # [m], the tracked box corner
     safety_margin: 0.05       # [m], inside the filter only
     max_joint_velocity: [2.0]        # [rad/s], one value or one per joint

@@ -596,9 +596,14 @@ class CapsuleBarrier:
         np.multiply(normal_t, s[:, :, None], out=coefficients[:, :, 3:])
         np.subtract(normal_t, coefficients[:, :, 3:], out=coefficients[:, :, :3])
         jacobians = np.take(snapshot.jacobians, state.interleaved, axis=0).reshape(
-            capsules, 6, n)
-        gain = np.matmul(coefficients, jacobians).transpose(1, 0, 2).reshape(
-            count * capsules, n)
+            capsules, 1, 6, n)
+        # Six products summed in a fixed order, not a stacked matmul: BLAS may sum a
+        # product differently with the alignment of a fresh array, and a replay must give
+        # the same command bit for bit (test_closed_loop's determinism test).
+        gain = coefficients[:, :, 0, None] * jacobians[:, :, 0]
+        for k in range(1, 6):
+            gain += coefficients[:, :, k, None] * jacobians[:, :, k]
+        gain = gain.transpose(1, 0, 2).reshape(count * capsules, n)
         # (L, N) -> rows j·L + l.
         return d.T.reshape(-1), d_dot.T.reshape(-1), gain, drift.T.reshape(-1)
 

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig
+from cbf_safety.core.capsule_barrier import Capsule, CapsuleBarrier, segment_point_distance
 from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.inverse_kinematics import solve_pose
@@ -45,6 +46,12 @@ from cbf_safety.experiment.statistics import spread
 #: Control points covering the CR-15iA-like arm's links: (name, frame, radius m).
 DEFAULT_CONTROL_POINTS = (('upper_arm_mid', 0.12), ('elbow', 0.12), ('forearm_mid', 0.10),
                           ('wrist', 0.10), ('flange', 0.08))
+
+#: Capsules over the links between those points: (start point, end point, radius m): the
+#: upper arm's outer half, the forearm in two (it bends at J4), the wrist to the flange. Each
+#: radius is the smaller end sphere's, so a capsule is the hull of its two end spheres.
+DEFAULT_CAPSULES = (('upper_arm_mid', 'elbow', 0.12), ('elbow', 'forearm_mid', 0.10),
+                    ('forearm_mid', 'wrist', 0.10), ('wrist', 'flange', 0.08))
 
 STALE_CODE = STATUS_CODES['stale']
 METHODS = ('cbf', 'ssm')
@@ -76,6 +83,8 @@ class ExperimentConfig:
             :func:`~cbf_safety.core.separation_monitor.speed_scale` on the measured robot
             and the newest tracker estimate.
         ssm: the SSM parameters; None for :meth:`ssm_config`'s, from this robot's limits.
+        capsules: link capsules between control points (a barrier row per capsule and
+            obstacle point, and in the report's distances); empty: spheres only.
         inputs: the bag topics that are obstacle inputs; None: every TransformStamped,
             PoseArray and MarkerArray topic of the bag.
         input_radii: the obstacle points' radii by input kind (the tracker's
@@ -96,6 +105,8 @@ class ExperimentConfig:
     obstacle_timeout_s: float = 0.25
     method: str = 'cbf'
     ssm: SeparationMonitorConfig | None = None
+    capsules: tuple[Capsule, ...] = field(default_factory=lambda: tuple(
+        Capsule(f'{a}-{b}', a, b, r) for a, b, r in DEFAULT_CAPSULES))
     inputs: tuple[str, ...] | None = None
     input_radii: dict[str, tuple[float, ...]] = field(default_factory=lambda: {
         TRANSFORM: (DEFAULT_RADII_M[TRANSFORM],), POSE_ARRAY: PERSON_KEYPOINT_RADII_M,
@@ -131,6 +142,10 @@ class ExperimentConfig:
                                 obstacle_timeout_s=self.obstacle_timeout_s,
                                 robot_delay_s=self.delay_s,
                                 obstacle_rows=self.method == 'cbf')
+
+    def barriers(self) -> tuple[CapsuleBarrier, ...]:
+        """Return the filter's extra barriers: the link capsules, if any."""
+        return (CapsuleBarrier(self.capsules),) if self.capsules else ()
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""
@@ -198,6 +213,8 @@ class ClosedLoopLog:
     rejected_samples: dict[str, int] = field(default_factory=dict)
     reanchored: int = 0           # re-anchorings of the command chain to the robot
     speed_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (c,) SSM's s
+    capsule_distance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (c, L) m
+    capsule_names: list[str] = field(default_factory=list)
     # Several points: every report (t, tracker report, prediction to t + τ) given the filter.
     reports: list[tuple[float, ObstacleStates, ObstacleStates]] = field(default_factory=list)
 
@@ -205,6 +222,24 @@ class ClosedLoopLog:
     def cycles(self) -> int:
         """Number of control cycles."""
         return int(self.t.shape[0])
+
+
+def _arm_surface(points: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
+                 capsule_ends: np.ndarray, capsule_radii: np.ndarray, persons: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the arm's points SSM measures from: the spheres, and on each capsule the point
+    nearest to each person point (with its velocity), each with its radius."""
+    if not capsule_ends.size:
+        return points, velocities, radii
+    a, b = points[capsule_ends[:, 0], None, :], points[capsule_ends[:, 1], None, :]
+    va, vb = velocities[capsule_ends[:, 0], None, :], velocities[capsule_ends[:, 1], None, :]
+    nearest = segment_point_distance(a, b, persons[None, :, :])       # (L, P)
+    s = nearest.s[:, :, None]
+    moving = (1.0 - s) * va + s * vb                                    # the material point
+    count = persons.shape[0]
+    return (np.vstack([points, nearest.closest.reshape(-1, 3)]),
+            np.vstack([velocities, moving.reshape(-1, 3)]),
+            np.concatenate([radii, np.repeat(capsule_radii, count)]))
 
 
 def _nearest_estimate(report: ObstacleStates, arm_points: np.ndarray | None
@@ -266,7 +301,7 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
     period = fcfg.period_s
     robot = config.robot()
     q0 = solve_pose(robot, config.task.line_start, FLANGE_DOWN, np.array(config.start_guess))
-    safety = ArmSafetyFilter(robot, fcfg, q0)
+    safety = ArmSafetyFilter(robot, fcfg, q0, barriers=config.barriers())
     supervisor = CycleSupervisor(safety, config.supervisor())
     lookahead = supervisor.config.delay_s
     estimate = None
@@ -313,6 +348,11 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
         control_point_names=[p.name for p in robot.control_points])
     point_radii = np.array([p.radius for p in robot.control_points])
     obstacle_radii = np.maximum(samples.point_radii_m, fcfg.obstacle_radius)
+    # The capsules' end points (indices of control points) and radii, m.
+    index = {p.name: j for j, p in enumerate(robot.control_points)}
+    capsule_ends = np.array([[index[cap.start], index[cap.end]] for cap in config.capsules],
+                            dtype=int).reshape(-1, 2)
+    capsule_radii = np.array([cap.radius_m for cap in config.capsules])
 
     # The messages and samples in the order they are received, as Python values (no numpy
     # scalars per cycle); the cycle times likewise (the same doubles).
@@ -416,8 +456,11 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                            if single and estimate is not None else ssm_points)
                 if persons is not None and len(persons[1]):
                     now = robot.snapshot(q_meas, v_meas)
-                    separation, closing = pair_separations(
-                        now.positions, now.point_velocities(), point_radii, *persons)
+                    points, velocities, radii = _arm_surface(
+                        now.positions, now.point_velocities(), point_radii, capsule_ends,
+                        capsule_radii, np.asarray(persons[0], dtype=float).reshape(-1, 3))
+                    separation, closing = pair_separations(points, velocities, radii,
+                                                           *persons)
                     scale = speed_scale(ssm, separation, closing)
                 speed_scale_log[i] = scale
             snap = robot.snapshot_reused(q_plan, v_plan)
@@ -469,8 +512,22 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
         - point_radii[None, :, None] - obstacle_radii[None, None, :]
     pairs = np.where(np.isnan(pairs), np.inf, pairs)
     log.distance_actual[:] = pairs.min(axis=2)
+    nearest_point = pairs.min(axis=1)                                 # (c, P)
+    if config.capsules:
+        present = np.isfinite(truth[:, :, 0])                          # (c, P)
+        somewhere = np.where(present[:, :, None], truth, 0.0)
+        rho = segment_point_distance(points_actual[:, capsule_ends[:, 0], None, :],
+                                     points_actual[:, capsule_ends[:, 1], None, :],
+                                     somewhere[:, None, :, :]).distance   # (c, L, P)
+        capsule_pairs = rho - capsule_radii[None, :, None] - obstacle_radii[None, None, :]
+        capsule_pairs = np.where(present[:, None, :], capsule_pairs, np.inf)
+        log.capsule_distance = capsule_pairs.min(axis=2)
+        log.capsule_names = [cap.name for cap in config.capsules]
+        nearest_point = np.minimum(nearest_point, capsule_pairs.min(axis=1))
+    else:
+        log.capsule_distance = np.zeros((c, 0))
     if not single:  # the recorded point nearest to the arm, for the plots and markers
-        closest = pairs.min(axis=1).argmin(axis=1)
+        closest = nearest_point.argmin(axis=1)
         log.obstacle_recorded[:] = truth[np.arange(c), closest]
     log.progress_m = task.progress_m
     log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
@@ -483,19 +540,27 @@ def at_rest(log: ClosedLoopLog) -> np.ndarray:
     return np.abs(log.v_actual).max(axis=1) < AT_REST_RAD_S
 
 
+def clearance(log: ClosedLoopLog) -> np.ndarray:
+    """(c,) the arm's smallest surface distance to the obstacle: spheres and capsules, m."""
+    spheres = log.distance_actual.min(axis=1)
+    if log.capsule_distance.size:
+        return np.minimum(spheres, log.capsule_distance.min(axis=1))
+    return spheres
+
+
 def collisions_at_rest(log: ClosedLoopLog) -> int:
     """Cycles in contact while the robot was :func:`at_rest`, of ``collision_samples``.
 
     The obstacle walked into a robot that had stopped: what SSM's protective stop allows,
     and the only kind of contact it leaves.
     """
-    contact = log.distance_actual.min(axis=1) < 0.0
+    contact = clearance(log) < 0.0
     return int(np.count_nonzero(contact & at_rest(log)))
 
 
 def summarize(log: ClosedLoopLog, gamma: float) -> dict:
     """Return the summary.json content of docs/INTERFACES.md for one run (SI units)."""
-    min_distance = log.distance_actual.min(axis=1)
+    min_distance = clearance(log)
     finite_barrier = log.barrier[np.isfinite(log.barrier)]
     infeasible = np.isin(log.status, (STATUS_CODES['relaxed'], STATUS_CODES['stop']))
     return {

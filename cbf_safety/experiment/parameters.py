@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilterConfig
+from cbf_safety.core.capsule_barrier import Capsule
 from cbf_safety.core.errors import BadInputError, ConfigError
 from cbf_safety.core.joint_nominal import JointTargetTrackerConfig
 from cbf_safety.core.nominal_task import LineTaskConfig
@@ -26,7 +27,8 @@ from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint
 from cbf_safety.core.supervisor import SupervisorConfig
-from cbf_safety.experiment.closed_loop import DEFAULT_CONTROL_POINTS, ExperimentConfig
+from cbf_safety.experiment.closed_loop import (DEFAULT_CAPSULES, DEFAULT_CONTROL_POINTS,
+                                               ExperimentConfig)
 
 #: Start pose of the default experiment: flange on line_start, pointing down (solved with
 #: cbf_safety.core.inverse_kinematics.solve_pose; test/unit/test_parameters.py re-solves it).
@@ -188,6 +190,14 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       'URDF frames of the control points', read_only=True),
         ParameterSpec('control_point_radii', _CP_RADII,
                       'radius of each control-point sphere [m]', 0.0, 2.0, read_only=True),
+        ParameterSpec('capsule_starts', [c[0] for c in DEFAULT_CAPSULES],
+                      'link capsules: the control point at one end of each; [\'\'] = '
+                      'spheres only', read_only=True),
+        ParameterSpec('capsule_ends', [c[1] for c in DEFAULT_CAPSULES],
+                      'the control point at the other end of each capsule', read_only=True),
+        ParameterSpec('capsule_radii', [c[2] for c in DEFAULT_CAPSULES],
+                      'radius of each capsule around its segment [m]', 0.0, 2.0,
+                      read_only=True),
         ParameterSpec('obstacle_radius', _FILTER.obstacle_radius,
                       'radius of the obstacle sphere [m]', 0.0, 2.0),
         ParameterSpec('safety_margin', _FILTER.safety_margin,
@@ -452,6 +462,21 @@ def control_points(values: dict[str, Any]) -> tuple[ControlPoint, ...]:
     return tuple(ControlPoint(n, n, np.zeros(3), float(r)) for n, r in zip(names, radii))
 
 
+def capsules(values: dict[str, Any]) -> tuple[Capsule, ...]:
+    """Return the link capsules of ``safety_filter``'s ``capsule_*`` parameters.
+
+    Raises:
+        ConfigError: the three lists differ in length, or a radius is not valid.
+    """
+    starts = [name for name in values['capsule_starts'] if name]
+    ends = [name for name in values['capsule_ends'] if name]
+    radii = list(values['capsule_radii']) if starts else []
+    if not (len(starts) == len(ends) == len(radii)):
+        raise ConfigError(f'capsule_starts ({len(starts)}), capsule_ends ({len(ends)}) and '
+                          f'capsule_radii ({len(radii)}) must have the same length')
+    return tuple(Capsule(f'{a}-{b}', a, b, float(r)) for a, b, r in zip(starts, ends, radii))
+
+
 def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = None,
                       delay_s: float | None = None, use_predictor: bool = True
                       ) -> ExperimentConfig:
@@ -465,6 +490,7 @@ def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = N
     return ExperimentConfig(
         robot_description=str(sf['robot_description']),
         control_points=control_points(sf),
+        capsules=capsules(sf),
         task_frame=str(sf['task_frame']),
         filter=config,
         task=line_task_config(task),

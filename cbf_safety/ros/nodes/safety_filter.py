@@ -67,11 +67,12 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
+from cbf_safety.core.capsule_barrier import CapsuleBarrier
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.errors import one_line
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
-from cbf_safety.experiment.parameters import (filter_config, joint_target_config, nominal_input,
-                                              supervisor_config)
+from cbf_safety.experiment.parameters import (capsules, filter_config, joint_target_config,
+                                              nominal_input, supervisor_config)
 from cbf_safety.ros import interface
 from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
                                         now_s, obstacle_states, s_to_stamp, stamp_to_s)
@@ -154,8 +155,10 @@ class SafetyFilterNode(CbfNode):
                                 values['control_point_radii'], values['task_frame'])
         self.joint_names = list(self.robot.joint_names)
         self.point_names = [p.name for p in self.robot.control_points]
+        links = capsules(values)
         self.filter = ArmSafetyFilter(self.robot, filter_config(values),
-                                      np.zeros(self.robot.n))
+                                      np.zeros(self.robot.n),
+                                      barriers=(CapsuleBarrier(links),) if links else ())
         problem = self._beyond_urdf(self.filter.max_velocity)
         if problem:
             raise ConfigError(problem)
