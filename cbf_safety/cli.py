@@ -91,9 +91,6 @@ def _replay(args: argparse.Namespace) -> int:
     config = build_config(args.params, args.gamma, args.delay, not args.no_predictor,
                           args.method, args.inputs)
     out = args.out or default_out('replay', _bag_name(args.bag))
-    if args.realtime and args.method != 'cbf':
-        raise BadInputError('--method ssm runs offline only (the live nodes are the CBF '
-                            'filter); drop --realtime')
     if args.realtime and args.inputs:
         raise BadInputError('--inputs is for the offline replay; live, the bag plays all its '
                             'topics and the tracker\'s parameters choose (--params)')
@@ -103,7 +100,7 @@ def _replay(args: argparse.Namespace) -> int:
         except ModuleNotFoundError:
             return _not_yet('replay --realtime')
         summary = run_live(args.bag, out, args.params, args.gamma, args.delay,
-                           not args.no_predictor, layout=args.layout)
+                           not args.no_predictor, layout=args.layout, method=args.method)
     else:
         update, close = _progress_bar(f'replay {_bag_name(args.bag)}')
         try:
@@ -125,7 +122,7 @@ def _sweep(args: argparse.Namespace) -> int:
         raise BadInputError(f'bag not found: {args.bag}')
     config = build_config(args.params, None, args.delay, not args.no_predictor, args.method,
                           args.inputs)
-    if args.method == 'ssm':
+    if config.method == 'ssm':
         print('note: SSM has no gamma; each gamma of the sweep gives the same SSM run')
     out = args.out or default_out('sweep', _bag_name(args.bag))
     summaries = run_sweep(args.bag, out, args.gamma, config)
@@ -243,9 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
                             'TransformStamped, PoseArray and MarkerArray topic)')
 
     def method_option(p: argparse.ArgumentParser) -> None:
-        p.add_argument('--method', choices=METHODS, default='cbf',
-                       help='safety layer: the CBF filter (default) or ISO/TS 15066 speed '
-                            'and separation monitoring (ssm), the industrial baseline')
+        p.add_argument('--method', choices=METHODS,
+                       help='safety layer: the CBF filter or ISO/TS 15066 speed and '
+                            'separation monitoring (ssm), the industrial baseline (default: '
+                            "the parameters' safety_filter.method, cbf)")
 
     replay = sub.add_parser('replay', help='run the pipeline on a recorded bag')
     experiment_options(replay)

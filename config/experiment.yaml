@@ -57,6 +57,14 @@ safety_filter:
     qp_solver: proxqp         # or daqp: exact and ~2x faster (cbf_safety bench)
     input_log: ''             # JSON-lines journal of the supervisor's inputs (exact replay)
     nominal_input: task       # or joint_trajectory / joint_positions (MoveIt Servo's outputs)
+    method: cbf               # or ssm: ISO/TS 15066 speed and separation monitoring (README)
+    ssm_sensing_latency: 0.01     # [s] T_r = this + 1/rate + delay; T_s = v_max / a_max
+    ssm_intrusion_distance: 0.0   # [m] C (ISO 13855; the keypoints' spheres cover the body)
+    ssm_human_uncertainty: 0.02   # [m] Z_d
+    ssm_robot_uncertainty: 0.01   # [m] Z_r
+    ssm_human_speed: 1.6          # [m/s] v_h (ISO 13855 K)
+    ssm_human_speed_near: 2.0     # [m/s] v_h within ssm_near_distance
+    ssm_near_distance: 0.5        # [m]
     joint_target_stiffness: 25.0  # [1/s^2] PD law to a streamed joint target
     joint_target_damping: 10.0    # [1/s]
     controller_topic: forward_position_controller/commands  # ros2_control, '' for none

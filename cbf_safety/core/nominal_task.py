@@ -121,7 +121,8 @@ class LineTask:
             angular_velocity: (3,) flange angular velocity (world), rad/s.
             speed_scale: at most this share of the task's speed, in [0, 1] (a speed
                 override, e.g. from speed and separation monitoring): lowered at once,
-                raised over ``ramp_time_s`` like the rate itself.
+                raised over ``ramp_time_s`` like the rate itself; 0 (a protective stop)
+                also moves the reference to the flange, which the PD law then brakes.
 
         Returns:
             (6,) desired flange acceleration [linear m/s²; angular rad/s²] of eq. (18).
@@ -137,9 +138,11 @@ class LineTask:
         rate = min(allowed, self.rate + dt / cfg.ramp_time_s)  # slows at once, speeds up gently
         self.rate = rate
         self.progress_m += rate * cfg.speed * dt
-        if error > cfg.wait_error_m:
-            # Held back (or pushed ahead): put the reference where the flange is along this
-            # leg, so the PD law stops pulling; never beyond the leg's ends.
+        if error > cfg.wait_error_m or speed_scale <= 0.0:
+            # Held back (or pushed ahead), or a protective stop (speed_scale 0: the flange
+            # must come to rest where it is, not catch up with a reference ahead of it): put
+            # the reference where the flange is along this leg, so the PD law stops pulling
+            # and brakes; never beyond the leg's ends.
             along = float((position - reference) @ direction)
             leg_start = self.progress_m - self.progress_m % cfg.length_m
             leg_end = leg_start + cfg.length_m - 1e-9

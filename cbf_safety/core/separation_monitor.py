@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from cbf_safety.core.capsule_barrier import segment_point_distance
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
 
@@ -145,3 +146,69 @@ def speed_scale(config: SeparationMonitorConfig, separation_m: ArrayLike,
         return 1.0
     allowed = slack[closing] / (config.speed_factor_s * v[closing])
     return float(np.clip(allowed.min(), 0.0, 1.0))
+
+
+def arm_surface(points: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
+                capsule_ends: np.ndarray, capsule_radii: np.ndarray, persons: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the arm's points SSM measures from, their velocities and radii.
+
+    The control-point spheres (points (k, 3) m, velocities (k, 3) m/s, radii (k,) m) and, on
+    each link capsule (``capsule_ends`` (L, 2) indices of its end points, ``capsule_radii``
+    (L,) m), the point nearest to each person point (P, 3), moving as the material point of
+    the segment there moves.
+    """
+    if not capsule_ends.size or not persons.size:
+        return points, velocities, radii
+    a, b = points[capsule_ends[:, 0], None, :], points[capsule_ends[:, 1], None, :]
+    va, vb = velocities[capsule_ends[:, 0], None, :], velocities[capsule_ends[:, 1], None, :]
+    nearest = segment_point_distance(a, b, persons[None, :, :])       # (L, P)
+    s = nearest.s[:, :, None]
+    moving = (1.0 - s) * va + s * vb
+    count = persons.shape[0]
+    return (np.vstack([points, nearest.closest.reshape(-1, 3)]),
+            np.vstack([velocities, moving.reshape(-1, 3)]),
+            np.concatenate([radii, np.repeat(capsule_radii, count)]))
+
+
+class SeparationMonitor:
+    """SSM for one arm: the speed scale s of its measured motion against the persons' points.
+
+    The same object scales the nominal motion in the offline replay
+    (``--method ssm``) and in the live ``safety_filter`` (``method: ssm``).
+
+    Args:
+        config: the ISO/TS 15066 parameters.
+        point_radii_m: (k,) the radii of the robot's control-point spheres, m.
+        capsule_ends: (L, 2) for each link capsule the indices of its two control points.
+        capsule_radii_m: (L,) the capsules' radii, m.
+    """
+
+    def __init__(self, config: SeparationMonitorConfig, point_radii_m: ArrayLike,
+                 capsule_ends: ArrayLike = (), capsule_radii_m: ArrayLike = ()) -> None:
+        self.config = config
+        self.point_radii_m = np.asarray(point_radii_m, dtype=float).reshape(-1)
+        self.capsule_ends = np.asarray(capsule_ends, dtype=int).reshape(-1, 2)
+        self.capsule_radii_m = np.asarray(capsule_radii_m, dtype=float).reshape(-1)
+        if self.capsule_radii_m.shape[0] != self.capsule_ends.shape[0]:
+            raise ValueError(f'{self.capsule_ends.shape[0]} capsules, '
+                             f'{self.capsule_radii_m.shape[0]} capsule radii')
+
+    def scale(self, positions: ArrayLike, velocities: ArrayLike, person_points: ArrayLike,
+              person_radii_m: ArrayLike) -> float:
+        """Return :func:`speed_scale` of the arm at this state against the person points.
+
+        Args:
+            positions: (k, 3) the control points now (measured), m.
+            velocities: (k, 3) their velocities, m/s.
+            person_points: (P, 3) the tracked points of the persons, m; none: s = 1.
+            person_radii_m: (P,) their radii, m.
+        """
+        persons = np.asarray(person_points, dtype=float).reshape(-1, 3)
+        if not persons.shape[0]:
+            return 1.0
+        points, moving, radii = arm_surface(
+            np.asarray(positions, dtype=float), np.asarray(velocities, dtype=float),
+            self.point_radii_m, self.capsule_ends, self.capsule_radii_m, persons)
+        separation, closing = pair_separations(points, moving, radii, persons, person_radii_m)
+        return speed_scale(self.config, separation, closing)

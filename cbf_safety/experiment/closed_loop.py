@@ -35,8 +35,7 @@ from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
 from cbf_safety.core.savitzky_golay import KinematicEstimate
-from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
-                                                speed_scale)
+from cbf_safety.core.separation_monitor import SeparationMonitor, SeparationMonitorConfig
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.supervisor import STATUS_CODES, CycleSupervisor, SupervisorConfig
 from cbf_safety.core.validation import fields_nonnegative
@@ -224,24 +223,6 @@ class ClosedLoopLog:
         return int(self.t.shape[0])
 
 
-def _arm_surface(points: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
-                 capsule_ends: np.ndarray, capsule_radii: np.ndarray, persons: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return the arm's points SSM measures from: the spheres, and on each capsule the point
-    nearest to each person point (with its velocity), each with its radius."""
-    if not capsule_ends.size:
-        return points, velocities, radii
-    a, b = points[capsule_ends[:, 0], None, :], points[capsule_ends[:, 1], None, :]
-    va, vb = velocities[capsule_ends[:, 0], None, :], velocities[capsule_ends[:, 1], None, :]
-    nearest = segment_point_distance(a, b, persons[None, :, :])       # (L, P)
-    s = nearest.s[:, :, None]
-    moving = (1.0 - s) * va + s * vb                                    # the material point
-    count = persons.shape[0]
-    return (np.vstack([points, nearest.closest.reshape(-1, 3)]),
-            np.vstack([velocities, moving.reshape(-1, 3)]),
-            np.concatenate([radii, np.repeat(capsule_radii, count)]))
-
-
 def _nearest_estimate(report: ObstacleStates, arm_points: np.ndarray | None
                       ) -> tuple[KinematicEstimate | None, int]:
     """Return the reported point nearest to the arm's points (k, 3) as an estimate, its index."""
@@ -382,7 +363,8 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                                            log.u_des, log.reference, log.status, log.flange_cmd,
                                            log.flange_actual)
     filtered = (STATUS_CODES['optimal'], STATUS_CODES['relaxed'], STATUS_CODES['stop'])
-    ssm = config.ssm_config() if config.method == 'ssm' else None
+    ssm = (SeparationMonitor(config.ssm_config(), point_radii, capsule_ends, capsule_radii)
+           if config.method == 'ssm' else None)
     scale = 1.0
     speed_scale_log = log.speed_scale = np.ones(c)
 
@@ -454,14 +436,9 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                 scale = 1.0
                 persons = ((estimate.position, [fcfg.obstacle_radius])
                            if single and estimate is not None else ssm_points)
-                if persons is not None and len(persons[1]):
+                if persons is not None:
                     now = robot.snapshot(q_meas, v_meas)
-                    points, velocities, radii = _arm_surface(
-                        now.positions, now.point_velocities(), point_radii, capsule_ends,
-                        capsule_radii, np.asarray(persons[0], dtype=float).reshape(-1, 3))
-                    separation, closing = pair_separations(points, velocities, radii,
-                                                           *persons)
-                    scale = speed_scale(ssm, separation, closing)
+                    scale = ssm.scale(now.positions, now.point_velocities(), *persons)
                 speed_scale_log[i] = scale
             snap = robot.snapshot_reused(q_plan, v_plan)
             twist = snap.task_jacobian.dot(v_plan)

@@ -26,9 +26,10 @@ from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
                                              ObstacleInput, make_inputs)
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.robot_model import ControlPoint
+from cbf_safety.core.separation_monitor import SeparationMonitorConfig
 from cbf_safety.core.supervisor import SupervisorConfig
 from cbf_safety.experiment.closed_loop import (DEFAULT_CAPSULES, DEFAULT_CONTROL_POINTS,
-                                               ExperimentConfig)
+                                               METHODS, ExperimentConfig)
 
 #: Start pose of the default experiment: flange on line_start, pointing down (solved with
 #: cbf_safety.core.inverse_kinematics.solve_pose; test/unit/test_parameters.py re-solves it).
@@ -124,6 +125,7 @@ _CP_RADII = [radius for _, radius in DEFAULT_CONTROL_POINTS]
 _FILTER = ArmSafetyFilterConfig()
 _TASK = LineTaskConfig()
 _TRACKER = ObstacleTrackerConfig()
+_SSM = SeparationMonitorConfig(0.0, 0.0)  # the ISO defaults (the times come from the limits)
 
 PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     'obstacle_tracker': (
@@ -227,6 +229,31 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       "nominal/joint_trajectory, e.g. MoveIt Servo's) or 'joint_positions' "
                       "(std_msgs/Float64MultiArray on nominal/joint_positions, in the order of "
                       "controller_joints)", read_only=True),
+        ParameterSpec('method', METHODS[0],
+                      "the safety layer: 'cbf' (eq. (18) with the obstacle rows of eq. (17)) "
+                      "or 'ssm' (ISO/TS 15066 speed and separation monitoring: no obstacle "
+                      'rows, the line task slowed by the speed scale published on '
+                      "safety_filter/speed_scale; needs nominal_input 'task')", read_only=True),
+        ParameterSpec('ssm_sensing_latency', _TRACKER.period_s,
+                      "SSM: the sensing part of the reaction time T_r (T_r = it + 1/rate + "
+                      'delay) [s]', 0.0, 1.0, read_only=True),
+        ParameterSpec('ssm_intrusion_distance', _SSM.intrusion_distance_m,
+                      'SSM: intrusion distance C (ISO 13855) [m]', 0.0, 2.0, read_only=True),
+        ParameterSpec('ssm_human_uncertainty', _SSM.human_uncertainty_m,
+                      "SSM: Z_d, the tracker's position uncertainty [m]", 0.0, 1.0,
+                      read_only=True),
+        ParameterSpec('ssm_robot_uncertainty', _SSM.robot_uncertainty_m,
+                      "SSM: Z_r, the robot's position uncertainty [m]", 0.0, 1.0,
+                      read_only=True),
+        ParameterSpec('ssm_human_speed', _SSM.human_speed_m_s,
+                      'SSM: the approach speed v_h far from the robot (ISO 13855: 1.6) [m/s]',
+                      0.0, 10.0, low_exclusive=True, read_only=True),
+        ParameterSpec('ssm_human_speed_near', _SSM.human_speed_near_m_s,
+                      'SSM: v_h within ssm_near_distance (ISO 13855: 2.0) [m/s]', 0.0, 10.0,
+                      low_exclusive=True, read_only=True),
+        ParameterSpec('ssm_near_distance', _SSM.near_distance_m,
+                      'SSM: the separation under which ssm_human_speed_near applies '
+                      '(ISO 13855: 0.5) [m]', 0.0, 5.0, read_only=True),
         ParameterSpec('joint_target_stiffness', 25.0,
                       'K_p of the PD law to a joint target [1/s^2]', 0.0, 1e4,
                       low_exclusive=True, read_only=True),
@@ -426,7 +453,45 @@ def joint_target_config(values: dict[str, Any]) -> JointTargetTrackerConfig:
 def supervisor_config(values: dict[str, Any]) -> SupervisorConfig:
     """Build the per-cycle supervisor's configuration from ``safety_filter``'s values."""
     return SupervisorConfig(delay_s=float(values['delay']),
-                            obstacle_timeout_s=float(values['obstacle_timeout']))
+                            obstacle_timeout_s=float(values['obstacle_timeout']),
+                            obstacle_rows=method(values) == 'cbf')
+
+
+def method(values: dict[str, Any]) -> str:
+    """Return ``safety_filter``'s ``method``.
+
+    Raises:
+        ConfigError: Not one of ``cbf``, ``ssm``; or ``ssm`` with a ``nominal_input`` other
+            than ``task`` (the speed scale slows the line task; a joint target has no
+            speed to scale).
+    """
+    kind = str(values['method'])
+    if kind not in METHODS:
+        raise ConfigError(f'method must be one of {", ".join(METHODS)}, got {kind!r}')
+    if kind == 'ssm' and nominal_input(values) != 'task':
+        raise ConfigError(f"method 'ssm' needs nominal_input 'task' (it slows the line task), "
+                          f'got {values["nominal_input"]!r}')
+    return kind
+
+
+def separation_config(values: dict[str, Any], delay_s: float | None = None
+                      ) -> SeparationMonitorConfig:
+    """Build the SSM parameters from ``safety_filter``'s values (README, "The SSM baseline").
+
+    T_r = ``ssm_sensing_latency`` + 1/``rate`` + τ (``delay``, or ``delay_s``); T_s =
+    q̇_max / q̈_max of the slowest-braking joint; the rest as given.
+    """
+    config = filter_config(values)
+    delay = float(values['delay'] if delay_s is None else delay_s)
+    return SeparationMonitorConfig.from_limits(
+        delay, config.period_s, float(values['ssm_sensing_latency']),
+        float(np.min(config.max_joint_velocity)), float(np.min(config.max_joint_acceleration)),
+        intrusion_distance_m=float(values['ssm_intrusion_distance']),
+        human_uncertainty_m=float(values['ssm_human_uncertainty']),
+        robot_uncertainty_m=float(values['ssm_robot_uncertainty']),
+        human_speed_m_s=float(values['ssm_human_speed']),
+        human_speed_near_m_s=float(values['ssm_human_speed_near']),
+        near_distance_m=float(values['ssm_near_distance']))
 
 
 def tightened(spec: ParameterSpec, start: Any, value: Any) -> str | None:
@@ -487,6 +552,7 @@ def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = N
     config = filter_config(sf)
     if gamma is not None:
         config = replace(config, gamma=float(gamma))
+    delay = float(values['delay_predictor']['delay'] if delay_s is None else delay_s)
     return ExperimentConfig(
         robot_description=str(sf['robot_description']),
         control_points=control_points(sf),
@@ -495,10 +561,12 @@ def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = N
         filter=config,
         task=line_task_config(task),
         tracker=tracker_config(values['obstacle_tracker']),
-        delay_s=float(values['delay_predictor']['delay'] if delay_s is None else delay_s),
+        delay_s=delay,
         use_predictor=use_predictor,
         predict_acceleration=bool(values['delay_predictor']['predict_acceleration']),
         obstacle_timeout_s=float(sf['obstacle_timeout']),
+        method=method(sf),
+        ssm=separation_config(sf, delay),
         input_radii=input_radii(values['obstacle_tracker']))
 
 

@@ -48,16 +48,18 @@ TOPICS = {
 
 
 def build_config(params: Path | None, gamma: float | None, delay: float | None,
-                 use_predictor: bool, method: str = 'cbf',
+                 use_predictor: bool, method: str | None = None,
                  inputs: Sequence[str] | None = None) -> ExperimentConfig:
     """Build the experiment from a parameter file (or the defaults) and overrides.
 
-    ``method``: ``cbf`` or ``ssm`` (:data:`~cbf_safety.experiment.closed_loop.METHODS`);
+    ``method``: ``cbf`` or ``ssm`` (:data:`~cbf_safety.experiment.closed_loop.METHODS`),
+    None: the file's ``safety_filter.method``;
     ``inputs``: the bag's obstacle topics to use (None: all of them).
     """
     values = load_parameter_file(params) if params is not None else default_parameters()
     config = experiment_config(values, gamma=gamma, delay_s=delay, use_predictor=use_predictor)
-    return replace(config, method=method, inputs=tuple(inputs) if inputs else None)
+    return replace(config, method=method or config.method,
+                   inputs=tuple(inputs) if inputs else None)
 
 
 def run_replay(bag: Path, out: Path, config: ExperimentConfig,

@@ -49,7 +49,7 @@ RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/jo
 
 def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
                    gamma: float | None = None, delay: float | None = None,
-                   use_predictor: bool = True
+                   use_predictor: bool = True, method: str | None = None
                    ) -> tuple[dict[str, dict[str, Any]], ObstacleRecording]:
     """Return every node's parameters for a live run on ``bag``, and the bag's recording.
 
@@ -61,6 +61,7 @@ def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
         gamma: γ of the filter, 1/s (default: the file's).
         delay: the robot's command delay τ, s (default: the file's).
         use_predictor: False for the ablation: predict nothing, plan on the measured state.
+        method: the filter's safety layer, ``cbf`` or ``ssm`` (default: the file's).
 
     Raises:
         BadInputError: The bag, the parameter file or the result folder is unusable.
@@ -72,6 +73,8 @@ def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
     if delay is not None:
         for node in ('robot_driver_sim', 'delay_predictor', 'safety_filter'):
             values[node]['delay'] = float(delay)
+    if method is not None:
+        values['safety_filter']['method'] = str(method)
     if not use_predictor:
         values['delay_predictor']['delay'] = 0.0
         values['safety_filter']['delay'] = 0.0

@@ -50,7 +50,7 @@ from cbf_safety.experiment.parameters import (CONTROLLER_TOPIC, NODES, PARAMETER
 
 __all__ = ['JOINT_COMMAND', 'JOINT_STATES', 'ROBOT_DESCRIPTION', 'OBSTACLE_STATE',
            'PREDICTED_JOINT_STATES', 'PREDICTED_OBSTACLE_STATE', 'NOMINAL_ACCEL', 'BARRIER',
-           'MARKERS', 'TIMING', 'DIAGNOSTICS', 'CLOCK', 'MOCAP_QOS', 'STATE_QOS',
+           'MARKERS', 'TIMING', 'SPEED_SCALE', 'DIAGNOSTICS', 'CLOCK', 'MOCAP_QOS', 'STATE_QOS',
            'LATCHED_QOS', 'CLOCK_QOS', 'WORLD_FRAME', 'EXIT_BAD_INPUT', 'Topic', 'TOPICS',
            'NODES', 'PARAMETERS', 'SHARED_PARAMETERS', 'specs_for']
 
@@ -80,6 +80,11 @@ MARKERS = 'safety_filter/markers'
 """/safety_filter/markers: the filter's RViz markers."""
 TIMING = 'safety_filter/timing'
 """/safety_filter/timing: the mocap sample behind each command."""
+SPEED_SCALE = 'safety_filter/speed_scale'
+"""/safety_filter/speed_scale: SSM's speed override s in [0, 1] (``method: ssm`` only)."""
+SPEED_SCALE_TIMEOUT_S = 0.25
+"""The line task stops when the newest speed scale is older than this (s); see
+``nominal_trajectory``."""
 CONTROLLER_COMMANDS = CONTROLLER_TOPIC
 """/forward_position_controller/commands: the commands for ros2_control (the default of the
 filter's ``controller_topic`` parameter)."""
@@ -162,6 +167,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic(BARRIER, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS', ('safety_filter',), ()),
     Topic(MARKERS, 'visualization_msgs/msg/MarkerArray', 'STATE_QOS', ('safety_filter',), ()),
     Topic(TIMING, 'sensor_msgs/msg/TimeReference', 'STATE_QOS', ('safety_filter',), ()),
+    Topic(SPEED_SCALE, 'std_msgs/msg/Float64', 'STATE_QOS', ('safety_filter',),
+          ('nominal_trajectory',)),
     Topic(CONTROLLER_COMMANDS, 'std_msgs/msg/Float64MultiArray', 'STATE_QOS',
           ('safety_filter',), (), parameter='controller_topic'),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', 'STATE_QOS',

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 
+from cbf_safety.core.capsule_barrier import segment_point_distance
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask
 from cbf_safety.core.supervisor import STATUSES
@@ -106,11 +107,12 @@ class StopSignals:
 
 def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
              delay: float | None, use_predictor: bool, startup_s: float = 1.0,
-             layout: str = DEFAULT_LAYOUT) -> dict[str, Any]:
+             layout: str = DEFAULT_LAYOUT, method: str | None = None) -> dict[str, Any]:
     """Run the nodes over DDS on ``bag`` in real time; write OUT/result/ and summary.json.
 
     ``layout``: the five nodes in the one ``pipeline`` process, or ``separate`` processes
-    (:data:`cbf_safety.ros.experiment_run.LAYOUTS`).
+    (:data:`cbf_safety.ros.experiment_run.LAYOUTS`); ``method``: the filter's safety
+    layer, ``cbf`` or ``ssm`` (default: the parameters').
 
     The player starts once every other node has logged its start line (they load Pinocchio
     and the URDF, which takes seconds on a loaded machine) and ``startup_s`` more have
@@ -124,7 +126,8 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     out = Path(out).resolve()  # the nodes run in their log folder: every path absolute
     result = out / 'result'
     executables = layout_executables(layout)
-    values, recording = run_parameters(bag, result, params, gamma, delay, use_predictor)
+    values, recording = run_parameters(bag, result, params, gamma, delay, use_predictor,
+                                       method)
     out.mkdir(parents=True, exist_ok=True)
     param_file = out / 'parameters.yaml'
     write_parameter_file(param_file, values)
@@ -148,7 +151,7 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     config = experiment_config(values)
     summary = summary_from_result_bag(result, config, recording.topic)
     summary.update({'bag': str(Path(bag).resolve()), 'delay_s': config.delay_s,
-                    'predictor': use_predictor,
+                    'predictor': use_predictor, 'method': config.method,
                     'replay': 'realtime', 'layout': layout})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
@@ -223,8 +226,8 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
                             obstacle_topic: str) -> dict[str, Any]:
     """Compute the summary.json keys from a recorded live run (as the replay defines them).
 
-    Distances use ``/joint_states`` (the robot's actual, delayed position) against the
-    obstacle topic as played; path progress re-runs the line task on the
+    Distances use ``/joint_states`` (the robot's actual, delayed position: its spheres and
+    link capsules) against the obstacle topic as played; path progress re-runs the line task on the
     ``/predicted/joint_states`` the nominal node saw. Solve and step times are the maxima of
     the filter's 10 Hz ``/diagnostics`` windows, which is all a live run reports.
     """
@@ -271,6 +274,11 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
     barrier_min = float(finite.min()) if finite.size else np.inf
     robot = config.robot()
     radii = np.array([p.radius for p in robot.control_points]) + config.filter.obstacle_radius
+    index = {p.name: j for j, p in enumerate(robot.control_points)}
+    capsule_ends = np.array([[index[c.start], index[c.end]] for c in config.capsules],
+                            dtype=int).reshape(-1, 2)
+    capsule_radii = (np.array([c.radius_m for c in config.capsules])
+                     + config.filter.obstacle_radius)
     o_t = np.array([t for t, _ in obstacle])
     o_p = np.array([p for _, p in obstacle])
     task = LineTask(config.task, FLANGE_DOWN)
@@ -281,7 +289,12 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
             continue  # before the bag started or after it ended: no obstacle position
         snap = robot.snapshot(q, zero)
         p_obs = np.array([np.interp(t, o_t, o_p[:, i]) for i in range(3)])
-        distances.append(float((np.linalg.norm(snap.positions - p_obs, axis=1) - radii).min()))
+        nearest = float((np.linalg.norm(snap.positions - p_obs, axis=1) - radii).min())
+        if capsule_ends.size:  # the link capsules' surfaces too, as the replay's clearance
+            rho = segment_point_distance(snap.positions[capsule_ends[:, 0]],
+                                         snap.positions[capsule_ends[:, 1]], p_obs).distance
+            nearest = min(nearest, float((rho - capsule_radii).min()))
+        distances.append(nearest)
         deviation.append(task.line_distance(snap.task_position))
     started = [p for p in predicted if start <= p[0] <= end + config.delay_s]
     for t, q, v in started:

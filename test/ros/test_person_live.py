@@ -5,6 +5,9 @@ player plays a person who reaches a hand onto the arm's line (``support.person``
 keypoint's sphere (its own radius from ``pose_array_radii``) stays clear of the arm's, the
 radii reach the filter in ``/obstacle/state``, and the arm works while nobody is in view
 (the empty arrays are news, not stale data) — before the person comes and after they left.
+With the filter's ``method:=ssm`` the same run is ISO/TS 15066 speed and separation
+monitoring: the filter publishes the speed scale, the line task obeys it, and a protective
+stop (s = 0) brings the arm to rest.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from cbf_safety.core.obstacle_inputs import PERSON_KEYPOINT_RADII_M
@@ -54,25 +58,42 @@ def _clearances(states, poses) -> tuple[np.ndarray, np.ndarray]:
     return np.array(stamps), np.array(out)
 
 
-def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody_is_there(
-        ros, tmp_path):
-    """No keypoint sphere touched; radii in /obstacle/state; the flange moves before and after."""
-    processes, probe = ros
+def _run_person(processes, probe, tmp_path, filter_overrides: tuple[str, ...] = ()):
+    """Play the person bag through the pipeline; return the recording, poses, reports."""
     assert isinstance(probe, RosProbe)
     bag = person_bag(tmp_path / 'person')
     run = Recording(probe)
     poses = probe.record(TOPIC, PoseArray, qos_profile_sensor_data)
     reports = probe.record('/obstacle/state', MultiDOFJointTrajectory, DEEP)
-    tracker = ("input_topics:=['']", f'pose_array_topics:=[{TOPIC}]')
+    overrides = {'obstacle_tracker': ("input_topics:=['']", f'pose_array_topics:=[{TOPIC}]'),
+                 'safety_filter': filter_overrides}
     for node in PIPELINE:
-        processes.start(node, *(tracker if node == 'obstacle_tracker' else ()))
+        processes.start(node, *overrides.get(node, ()))
     for node in PIPELINE:
         probe.parameters(node, timeout=30.0)
     player = processes.start('bag_player', f'bag:={bag}')
     assert probe.spin_until(lambda: player.poll() is not None, 60.0), processes.log('bag_player')
     probe.spin_for(0.3)
     assert player.returncode == 0, processes.log('bag_player')
+    return run, poses, reports
 
+
+def _flange_speeds(states, start: float) -> tuple[np.ndarray, np.ndarray]:
+    """(times s from ``start``, flange speed m/s) between consecutive joint states."""
+    robot = ExperimentConfig().robot()
+    zero = np.zeros(robot.n)
+    t = np.array([stamp_s(msg) - start for _, msg in states])
+    x = np.array([robot.snapshot(np.array(msg.position), zero).task_position
+                  for _, msg in states])
+    speed = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.maximum(np.diff(t), 1e-6)
+    return t[1:], speed
+
+
+def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody_is_there(
+        ros, tmp_path):
+    """No keypoint sphere touched; radii in /obstacle/state; the flange moves before and after."""
+    processes, probe = ros
+    run, poses, reports = _run_person(processes, probe, tmp_path)
     stamps, distances = _clearances(run.states, poses)
     assert distances.size > 500, processes.log('obstacle_tracker')
     assert distances.min() > 0.0, distances.min()
@@ -86,20 +107,48 @@ def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody
     assert radius['poses/4'] == PERSON_KEYPOINT_RADII_M[4]     # a hand's 0.08 m
     assert any(len(m.joint_names) == 0 for _, m in reports)    # "nobody in view"
 
-    start = min(stamp_s(m) for _, m in poses)
-    flange = []
-    robot = ExperimentConfig().robot()
-    zero = np.zeros(robot.n)
-    for _, msg in run.states:
-        flange.append((stamp_s(msg) - start, robot.snapshot(np.array(msg.position),
-                                                            zero).task_position))
-    t = np.array([s for s, _ in flange])
-    x = np.array([p for _, p in flange])
-    speed = np.linalg.norm(np.diff(x, axis=0), axis=1) / np.maximum(np.diff(t), 1e-6)
-    before = (t[1:] > 0.3) & (t[1:] < ENTERS_S - 0.1)
-    after = t[1:] > LEAVES_S + 0.5
+    t, speed = _flange_speeds(run.states, min(stamp_s(m) for _, m in poses))
+    before = (t > 0.3) & (t < ENTERS_S - 0.1)
+    after = t > LEAVES_S + 0.5
     assert speed[before].max() > 0.1, 'the arm waited for a person who was not there'
     assert speed[after].max() > 0.1, 'the arm did not resume after the person left'
     levels = {r['level'] for r in diagnostics_of(run.diagnostics, 'obstacle_tracker')}
     print(f'\nperson on /poses live: min clearance {distances.min() * 1000:.1f} mm, '
           f'tracker levels {sorted(levels)}')
+
+
+def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_nobody_is(
+        ros, tmp_path):
+    """method:=ssm: s = 1 with nobody in view, a protective stop (s = 0) at rest, then work."""
+    processes, probe = ros
+    scales = probe.record('/safety_filter/speed_scale', Float64, DEEP)
+    run, poses, _ = _run_person(processes, probe, tmp_path, ('method:=ssm',))
+    assert 'SSM (ISO/TS 15066' in processes.log('safety_filter')
+    start = min(stamp_s(m) for _, m in poses)
+    # The scale's receive times on the bag's clock (poses are stamped as they are played).
+    offset = np.median([stamp_s(m) - t for t, m in poses]) - start
+    s_t = np.array([t for t, _ in scales]) + offset
+    s = np.array([m.data for _, m in scales])
+    assert s.size > 500 and np.all((s >= 0.0) & (s <= 1.0))
+    nobody = s[s_t < ENTERS_S - 0.1]
+    assert nobody.max() == 1.0, 'never at full speed with nobody there'
+    assert nobody[np.argmax(nobody == 1.0):].min() == 1.0, 'slowed with nobody there'
+    stopped = s == 0.0
+    assert stopped[(s_t > ENTERS_S) & (s_t < LEAVES_S)].any(), 'no protective stop'
+    assert s[s_t > LEAVES_S + 0.5].max() == 1.0, 'not back to full speed after they left'
+
+    # Once the scale has been 0 for T_r + T_s (0.37 s at the default limits), the arm is at
+    # rest (a mean flange speed under 5 mm/s) for as long as it stays 0.
+    t, speed = _flange_speeds(run.states, start)
+    settle = 0.5
+    change = np.flatnonzero(np.diff(stopped.astype(int))) + 1
+    edges = np.concatenate([[0], change, [s.size]])
+    held = [(s_t[a], s_t[b - 1]) for a, b in zip(edges[:-1], edges[1:])
+            if stopped[a] and s_t[b - 1] - s_t[a] > settle + 0.2]
+    assert held, 'no protective stop long enough to judge'
+    for first, last in held:
+        inside = (t > first + settle) & (t < last)
+        assert inside.any() and speed[inside].mean() < 0.005, (first, last, speed[inside])
+    assert speed[t > LEAVES_S + 0.5].max() > 0.1, 'the arm did not resume after the person left'
+    print(f'\nSSM live: {len(held)} protective stop(s) of '
+          f'{sum(b - a for a, b in held):.1f} s held at rest')

@@ -1,8 +1,9 @@
 """A person on ``/poses`` (PoseArray: head, torso, elbows, hands) for the tests, made on the fly.
 
-Twelve seconds at 100 Hz: nobody (empty arrays) for 1.5 s; then a person walks up to 1.4 m
-from the base, reaches a hand onto the arm's line, holds it there, takes it back and
-leaves; nobody again from 10.5 s. 1.5 mm noise, seeded.
+13.5 seconds at 100 Hz: nobody (empty arrays) for 3 s (long enough for a loaded machine's
+pipeline to start moving the arm); then a person walks up to 1.4 m from the base, reaches
+a hand onto the arm's line, holds it there, takes it back and leaves; nobody again from
+12 s. 1.5 mm noise, seeded.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from cbf_safety.experiment.bag_io import ResultBagWriter, stamp_fields
 T0_NS = 1_700_000_000_000_000_000
 PA = 'geometry_msgs/msg/PoseArray'
 TOPIC = '/poses'
-ENTERS_S, LEAVES_S = 1.5, 10.5
+ENTERS_S, LEAVES_S = 3.0, 12.0
 """The first and the last frame with the person in view, s from the start."""
 
 
@@ -29,21 +30,22 @@ def pose_array(bag, topic, stamp_ns, points, frame='world'):
 
 
 def person_bag(folder: Path) -> Path:
-    """12 s of a person at 100 Hz on /poses: nobody for 1.5 s, walks up, reaches a hand onto
-    the arm's line and holds it there, leaves; nobody again from 10.5 s."""
-    rate, duration = 100, 12.0
+    """13.5 s of a person at 100 Hz on /poses: nobody for 3 s, walks up, reaches a hand onto
+    the arm's line and holds it there, leaves; nobody again from 12 s."""
+    rate, duration = 100, LEAVES_S + 1.5
     rng = np.random.default_rng(11)
     with ResultBagWriter(folder) as bag:
         bag.add_topic('/poses', PA)
         for k in range(int(duration * rate)):
             t = k / rate
+            u = t - (ENTERS_S - 1.5)  # the person's own clock: in view from u = 1.5 s
             stamp = T0_NS + k * 10_000_000
             if t < ENTERS_S or t >= LEAVES_S:
                 pose_array(bag, '/poses', stamp, [])
                 continue
-            walk = np.clip((t - 1.5) / 2.0, 0.0, 1.0) - np.clip((t - 8.5) / 2.0, 0.0, 1.0)
+            walk = np.clip((u - 1.5) / 2.0, 0.0, 1.0) - np.clip((u - 8.5) / 2.0, 0.0, 1.0)
             torso = np.array([3.0 - 1.6 * walk, 0.1, 1.3])     # 0.8 m/s, stops at x = 1.4
-            reach = np.clip((t - 4.0) / 1.0, 0.0, 1.0) - np.clip((t - 7.0) / 1.0, 0.0, 1.0)
+            reach = np.clip((u - 4.0) / 1.0, 0.0, 1.0) - np.clip((u - 7.0) / 1.0, 0.0, 1.0)
             rest = torso + [-0.25, -0.2, -0.45]
             hand = rest + reach * (np.array([0.8, 0.0, 0.5]) - rest)   # onto the line
             points = [torso + [0.0, 0.0, 0.35], torso, rest + [0.1, 0.0, 0.25],

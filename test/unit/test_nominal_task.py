@@ -190,3 +190,25 @@ def test_bad_config_raises(kwargs, name) -> None:
     """Every bad value raises ConfigError naming it."""
     with pytest.raises(ConfigError, match=name):
         LineTaskConfig(**kwargs)
+
+
+def test_a_protective_stop_brakes_the_flange_where_it_is() -> None:
+    """speed_scale 0 (SSM's protective stop): the reference comes to the flange's place on
+    the line, so u_des only brakes (−kd ṗ along the line), never pulls the flange onward to
+    a reference ahead of it; with the scale back the task resumes from there."""
+    task = LineTask(CONFIG, DOWN)
+    for k in range(100):                       # 0.8 s at full speed
+        _follow(task, k * DT)
+    lagging = task.reference()[0] - 0.02 * task.reference()[1]   # 2 cm behind, moving
+    velocity = CONFIG.speed * task.reference()[1]
+    u = task.update(100 * DT, lagging, DOWN, velocity, ZERO, speed_scale=0.0)
+    np.testing.assert_allclose(task.reference()[0], lagging, atol=1e-12)
+    np.testing.assert_allclose(u[:3], -CONFIG.kd * velocity, atol=1e-12)
+    assert task.rate == 0.0
+    held = task.progress_m
+    u = task.update(101 * DT, lagging, DOWN, ZERO, ZERO, speed_scale=0.0)
+    assert task.progress_m == held
+    np.testing.assert_allclose(u[:3], 0.0, atol=1e-12)          # at rest: held there
+    for k in range(102, 400):                                     # the scale back: resumes
+        _follow(task, k * DT)
+    assert task.progress_m > held + 0.3

@@ -12,7 +12,7 @@ from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerCon
 from cbf_safety.experiment.bag_io import ResultBagWriter, read_obstacle_samples, stamp_fields
 from cbf_safety.experiment.closed_loop import (ExperimentConfig, run_closed_loop_samples,
                                                summarize)
-from support.person import PA, T0_NS, pose_array, person_bag
+from support.person import ENTERS_S, LEAVES_S, PA, T0_NS, pose_array, person_bag
 
 MA = 'visualization_msgs/msg/MarkerArray'
 TS = 'geometry_msgs/msg/TransformStamped'
@@ -170,10 +170,11 @@ def test_a_person_reaching_onto_the_line_is_never_touched_and_the_arm_works_arou
     assert summary['min_distance_m'] > 0.0
     speed = np.linalg.norm(np.diff(log.flange_actual, axis=0), axis=1) / np.diff(log.t)
     t = log.t[1:] - log.t[0]
-    assert speed[(t > 0.5) & (t < 1.4)].max() > 0.15      # nobody yet: at task speed
-    assert speed[t > 11.2].max() > 0.15                   # gone again: back to work
+    assert speed[(t > 0.5) & (t < ENTERS_S - 0.1)].max() > 0.15  # nobody yet: task speed
+    assert speed[t > LEAVES_S + 0.7].max() > 0.15        # gone again: back to work
     near = log.distance_actual.min(axis=1)
-    assert near[(log.t - log.t[0] > 5.5) & (log.t - log.t[0] < 6.5)].min() < 0.15  # close
+    held = ENTERS_S + 4.0  # the hand is on the line from 4 s to 5 s after the person came
+    assert near[(log.t - log.t[0] > held) & (log.t - log.t[0] < held + 1.0)].min() < 0.15
     assert len(log.reports) > 500 and log.reports[-1][1].names == []
 
 
@@ -182,9 +183,9 @@ def test_points_appear_and_vanish_in_the_reports_without_a_false_velocity(person
     unconfirmed) while there, none after; no keypoint ever faster than the person moved."""
     log = run_closed_loop_samples(ExperimentConfig(), person)
     counts = [(t - log.t[0], len(report.names)) for t, report, _ in log.reports]
-    assert all(n == 0 for t, n in counts if t < 1.49)
-    assert max(n for t, n in counts if 2.0 < t < 10.0) == 6
-    assert all(n == 0 for t, n in counts if t > 10.8)
+    assert all(n == 0 for t, n in counts if t < ENTERS_S - 0.01)
+    assert max(n for t, n in counts if ENTERS_S + 0.5 < t < LEAVES_S - 0.5) == 6
+    assert all(n == 0 for t, n in counts if t > LEAVES_S + 0.3)
     fastest = max(float(np.linalg.norm(report.velocities, axis=1).max(initial=0.0))
                   for _, report, _ in log.reports)
     assert fastest < 2.0  # the hand peaks at 1.1 m/s, walking 0.8 m/s

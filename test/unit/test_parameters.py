@@ -37,6 +37,28 @@ def test_experiment_config_from_file_is_the_default_experiment() -> None:
     np.testing.assert_allclose(built.task.line_start, default.task.line_start)
     assert built.tracker == default.tracker
     assert built.delay_s == default.delay_s
+    assert built.capsules == default.capsules
+    assert built.method == default.method == 'cbf'
+    assert built.ssm == default.ssm_config()  # the file's SSM is the core's from the limits
+
+
+def test_the_ssm_parameters_build_iso_ts_15066s_times_and_refuse_a_joint_target() -> None:
+    """T_r = sensing + 1/rate + τ, T_s = v_max/a_max; ``ssm`` with a joint target is refused."""
+    from cbf_safety.core.errors import ConfigError
+    from cbf_safety.experiment.parameters import method, separation_config, supervisor_config
+    values = default_parameters()['safety_filter']
+    values.update(method='ssm', delay=0.2, rate=250.0, ssm_sensing_latency=0.03,
+                  max_joint_velocity=[2.0], max_joint_acceleration=[5.0],
+                  ssm_human_speed=1.8)
+    ssm = separation_config(values)
+    assert ssm.reaction_time_s == pytest.approx(0.03 + 0.004 + 0.2)
+    assert ssm.stopping_time_s == pytest.approx(0.4)
+    assert ssm.human_speed_m_s == 1.8
+    assert supervisor_config(values).obstacle_rows is False  # SSM: no eq. (17) rows
+    with pytest.raises(ConfigError, match="needs nominal_input 'task'"):
+        method({**values, 'nominal_input': 'joint_trajectory'})
+    with pytest.raises(ConfigError, match='method must be one of cbf, ssm'):
+        method({**values, 'method': 'iso'})
 
 
 def test_start_positions_put_the_flange_on_line_start() -> None:

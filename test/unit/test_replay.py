@@ -156,15 +156,14 @@ def test_replay_is_deterministic(static_slice: Path, tmp_path: Path) -> None:
     np.testing.assert_array_equal(values[0], values[1])
 
 
-def test_replay_method_ssm_runs_the_baseline_offline_and_refuses_realtime(tmp_path, capsys):
-    """``--method ssm``: the summary says so; with ``--realtime`` one line, exit 2."""
+def test_replay_method_ssm_runs_the_baseline_offline(tmp_path, capsys):
+    """``--method ssm``: the summary says so; a contact only where the robot was at rest.
+
+    (Live, ``method: ssm`` is the filter node's parameter: test/ros/test_person_live.py.)
+    """
     bag = BAGS / 'static_block'
     assert main(['replay', str(bag), '--method', 'ssm', '--out', str(tmp_path / 'ssm')]) == 0
     summary = json.loads((tmp_path / 'ssm' / 'summary.json').read_text())
     assert summary['method'] == 'ssm'
     assert summary['collision_samples'] == summary['collision_samples_at_rest']
     assert 'SSM (ISO/TS 15066)' in capsys.readouterr().out
-    assert main(['replay', str(bag), '--method', 'ssm', '--realtime',
-                 '--out', str(tmp_path / 'live')]) == 2
-    assert 'runs offline only' in capsys.readouterr().err
-    assert not (tmp_path / 'live').exists()

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from cbf_safety.core.errors import ConfigError
-from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
-                                                protective_separation, speed_scale)
+from cbf_safety.core.separation_monitor import (SeparationMonitor, SeparationMonitorConfig,
+                                                pair_separations, protective_separation,
+                                                speed_scale)
 
 # T_r 0.1 s, T_s 0.25 s, C 0, Z_d 0.02 m, Z_r 0.01 m: far from the robot (S ≥ 0.5 m)
 # A = 1.6 · 0.35 + 0.03 = 0.59 m; near it A = 2.0 · 0.35 + 0.03 = 0.73 m; B = 0.1 + 0.125 s.
@@ -69,3 +70,27 @@ def test_a_negative_or_non_finite_parameter_is_refused_by_name(field):
     for bad in (-0.1, float('nan')):
         with pytest.raises(ConfigError, match=field):
             SeparationMonitorConfig(**{**values, field: bad})
+
+
+def test_a_link_capsule_is_measured_at_its_point_nearest_the_person():
+    """Two 0.1 m spheres 1 m apart and the capsule between them; a person point 1 m off the
+    link's middle, the link moving toward it at 1 m/s.
+
+    Capsule: S = 1 − 0.2 = 0.8 m, v_r = 1 m/s, s = (0.8 − 0.59)/(0.225 · 1) = 0.9333.
+    Spheres alone: S = √1.25 − 0.2 = 0.918 m, v_r = 1/√1.25 = 0.894 m/s, s = 1 (no limit).
+    """
+    points = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    velocities = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    person, radius = np.array([[0.5, 1.0, 0.0]]), [0.1]
+    spheres = SeparationMonitor(CONFIG, [0.1, 0.1])
+    capsule = SeparationMonitor(CONFIG, [0.1, 0.1], [[0, 1]], [0.1])
+    assert spheres.scale(points, velocities, person, radius) == 1.0
+    assert capsule.scale(points, velocities, person, radius) == pytest.approx(0.21 / 0.225)
+    # Moving apart: no limit. At rest: S = 0.6 m ≥ A = 0.59 m moves, S = 0.55 m stops (the
+    # spheres alone would see S = √0.8125 − 0.2 = 0.70 m and let it move).
+    assert capsule.scale(points, -velocities, person, radius) == 1.0
+    at_rest = np.zeros_like(velocities)
+    assert capsule.scale(points, at_rest, [[0.5, 0.8, 0.0]], radius) == 1.0
+    assert capsule.scale(points, at_rest, [[0.5, 0.75, 0.0]], radius) == 0.0
+    assert spheres.scale(points, at_rest, [[0.5, 0.75, 0.0]], radius) == 1.0
+    assert capsule.scale(points, velocities, np.zeros((0, 3)), []) == 1.0  # nobody in view

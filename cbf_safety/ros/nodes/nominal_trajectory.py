@@ -7,27 +7,39 @@ the task frame's pose and twist with the robot model (eq. (16) kinematics) and r
 ``/nominal/accel`` (``geometry_msgs/AccelStamped``, world frame, linear m/s², angular
 rad/s²) stamped with the stamp of the state it was computed from. The flange holds the
 "pointing down" orientation the start pose has.
+
+With the filter's ``method: ssm`` the line task obeys ISO/TS 15066 speed and separation
+monitoring: the reference's speed is at most the speed scale s on
+``/safety_filter/speed_scale`` (``std_msgs/Float64``, the smallest of those received in the
+last 50 ms, so a second publisher cannot raise it), and s = 0 (a protective stop) once the
+newest is older than 0.25 s. Before any speed scale is heard the task runs at full speed
+(the CBF filter publishes none).
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import AccelStamped
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
 
 from cbf_safety.core.nominal_task import FLANGE_DOWN
 from cbf_safety.core.nominal_task import LineTask
 from cbf_safety.experiment.parameters import line_task_config as task_config
 from cbf_safety.ros import interface
-from cbf_safety.ros.conversions import joint_arrays_or_warn, stamp_to_s
+from cbf_safety.ros.conversions import joint_arrays_or_warn, now_s, stamp_to_s
 from cbf_safety.ros.interface import STATE_QOS, WORLD_FRAME
 from cbf_safety.ros.node_parameters import NodeParameters, validated
 from cbf_safety.ros.robot_description import load_robot
 from cbf_safety.ros.spinning import CbfNode, spin_node
 
 NODE = 'nominal_trajectory'
+SCALE_WINDOW_S = 0.05
+"""The speed scales received within this long of the newest count (the smallest wins), s."""
 
 
 class NominalTrajectoryNode(CbfNode):
@@ -44,6 +56,9 @@ class NominalTrajectoryNode(CbfNode):
         self.accel_pub = self.create_publisher(AccelStamped, interface.NOMINAL_ACCEL, STATE_QOS)
         self.state_sub = self.create_subscription(JointState, interface.PREDICTED_JOINT_STATES,
                                                   self._on_state, STATE_QOS)
+        self._scales: deque[tuple[float, float]] = deque(maxlen=64)  # (received s, s)
+        self.scale_sub = self.create_subscription(Float64, interface.SPEED_SCALE,
+                                                  self._on_scale, STATE_QOS)
         cfg = self.task.config
         self.get_logger().info(
             f'line {np.round(cfg.line_start, 3).tolist()} -> '
@@ -58,6 +73,21 @@ class NominalTrajectoryNode(CbfNode):
         else:
             self.task.config = config
 
+    def _on_scale(self, msg: Float64) -> None:
+        value = msg.data if math.isfinite(msg.data) else 0.0
+        self._scales.append((now_s(self), min(max(value, 0.0), 1.0)))
+
+    def speed_scale(self) -> float:
+        """The speed scale the task obeys now (see the module docstring)."""
+        if not self._scales:
+            return 1.0
+        newest = self._scales[-1][0]
+        if now_s(self) - newest > interface.SPEED_SCALE_TIMEOUT_S:
+            self.get_logger().warn(f'{self.scale_sub.topic_name} silent: stopping the task',
+                                   throttle_duration_sec=5.0)
+            return 0.0
+        return min(s for t, s in self._scales if t >= newest - SCALE_WINDOW_S)
+
     def _on_state(self, msg: JointState) -> None:
         joints = joint_arrays_or_warn(self, msg, self.robot.joint_names,
                                       self.state_sub.topic_name)
@@ -67,7 +97,8 @@ class NominalTrajectoryNode(CbfNode):
         snap = self.robot.snapshot(q, v)
         twist = snap.task_jacobian @ v
         u_des = self.task.update(stamp_to_s(msg.header.stamp), snap.task_position,
-                                 snap.task_rotation, twist[:3], twist[3:])
+                                 snap.task_rotation, twist[:3], twist[3:],
+                                 self.speed_scale())
         out = AccelStamped()
         out.header.stamp = msg.header.stamp
         out.header.frame_id = WORLD_FRAME

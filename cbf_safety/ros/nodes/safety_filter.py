@@ -62,7 +62,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState, TimeReference
-from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import ColorRGBA, Float64, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -70,9 +70,12 @@ from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
 from cbf_safety.core.capsule_barrier import CapsuleBarrier
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.errors import one_line
+from cbf_safety.core.obstacle_states import ObstacleStates
+from cbf_safety.core.separation_monitor import SeparationMonitor
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
 from cbf_safety.experiment.parameters import (capsules, filter_config, joint_target_config,
-                                              nominal_input, supervisor_config)
+                                              method, nominal_input, separation_config,
+                                              supervisor_config)
 from cbf_safety.ros import interface
 from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
                                         now_s, obstacle_states, s_to_stamp, stamp_to_s)
@@ -162,6 +165,16 @@ class SafetyFilterNode(CbfNode):
         problem = self._beyond_urdf(self.filter.max_velocity)
         if problem:
             raise ConfigError(problem)
+        self.method = method(values)
+        self.monitor: SeparationMonitor | None = None
+        if self.method == 'ssm':
+            index = {name: j for j, name in enumerate(self.point_names)}
+            self.monitor = SeparationMonitor(
+                separation_config(values), [p.radius for p in self.robot.control_points],
+                [[index[c.start], index[c.end]] for c in links], [c.radius_m for c in links])
+        self._measured: tuple[np.ndarray, np.ndarray] | None = None
+        self._persons: ObstacleStates | None = None  # the tracker's newest report (SSM)
+        self.speed_scale = 0.0
         self._journal_file = None
         journal = None
         if values['input_log']:
@@ -193,6 +206,8 @@ class SafetyFilterNode(CbfNode):
                                                  STATE_QOS)
         self.timing_pub = self.create_publisher(TimeReference, interface.TIMING,
                                                 STATE_QOS)
+        self.speed_scale_pub = (self.create_publisher(Float64, interface.SPEED_SCALE, STATE_QOS)
+                                if self.monitor is not None else None)
         self.controller_order = controller_order(values['controller_joints'], self.joint_names)
         self.controller_pub = (self.create_publisher(Float64MultiArray,
                                                      values['controller_topic'], STATE_QOS)
@@ -224,9 +239,13 @@ class SafetyFilterNode(CbfNode):
                 STATE_QOS)
         self.create_timer(self.period, self._cycle)
         self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
+        layer = (f'gamma {self.filter.config.gamma:g} 1/s' if self.monitor is None else
+                 'SSM (ISO/TS 15066, no obstacle rows; the speed scale on '
+                 f'{self.speed_scale_pub.topic_name})')
         self.get_logger().info(
-            f'filtering at {1.0 / self.period:g} Hz with {self.filter.qp.solver}, gamma '
-            f'{self.filter.config.gamma:g} 1/s, control points {", ".join(self.point_names)}')
+            f'filtering at {1.0 / self.period:g} Hz with {self.filter.qp.solver}, {layer}, '
+            f'control points {", ".join(self.point_names)}'
+            + (f', capsules {", ".join(c.name for c in links)}' if links else ''))
 
     def _write_journal(self, record: dict[str, Any]) -> None:
         """Write one input or cycle, with the node-clock time it arrived (``received``, s)."""
@@ -285,6 +304,7 @@ class SafetyFilterNode(CbfNode):
                                       self.measured_sub.topic_name)
         if joints is not None:
             self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
+            self._measured = joints
 
     def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -299,7 +319,13 @@ class SafetyFilterNode(CbfNode):
         self._find_sample()
 
     def _on_estimate(self, msg: MultiDOFJointTrajectory) -> None:
-        """Keep the stamp of a tracker estimate (only for ``/safety_filter/timing``)."""
+        """Keep the stamp of a tracker estimate (for ``/safety_filter/timing``), and for SSM
+        the estimate itself (SSM measures the separation now, not at t + τ)."""
+        if self.monitor is not None:
+            try:
+                self._persons = obstacle_states(msg)
+            except ValueError:
+                self._persons = None  # refused (and logged) as the prediction made of it is
         if msg.points:
             self._estimates.append((msg.header.stamp, motion_key(msg)))
             if self._prediction_key is not None:
@@ -382,8 +408,32 @@ class SafetyFilterNode(CbfNode):
 
     # -- the control cycle
 
+    def _separation_scale(self, now: float) -> float:
+        """SSM's speed scale s at ``now``: 0 without a measured robot or a fresh estimate
+        (older than ``obstacle_timeout``), 1 with nobody in view."""
+        assert self.monitor is not None
+        persons, measured = self._persons, self._measured
+        if (persons is None or measured is None
+                or now - persons.stamp_s > self.supervisor.config.obstacle_timeout_s):
+            return 0.0
+        if not persons.names:
+            return 1.0
+        snap = self.robot.snapshot(*measured)
+        radii = (np.full(len(persons.names), self.filter.config.obstacle_radius)
+                 if persons.radii is None
+                 else np.maximum(persons.radii, self.filter.config.obstacle_radius))
+        return self.monitor.scale(snap.positions, snap.point_velocities(), persons.positions,
+                                  radii)
+
     def _cycle(self) -> None:
         now = now_s(self)
+        if self.speed_scale_pub is not None:
+            scale = self._separation_scale(now)
+            if (scale == 0.0) != (self.speed_scale == 0.0):
+                self.get_logger().warn('SSM: protective stop' if scale == 0.0 else
+                                       'SSM: moving again')
+            self.speed_scale = scale
+            self.speed_scale_pub.publish(Float64(data=scale))
         decision = self.supervisor.cycle(now)
         if decision is None:
             return  # the clock has not advanced (sim time paused)
