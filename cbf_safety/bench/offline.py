@@ -51,6 +51,9 @@ from cbf_safety.experiment.statistics import spread
 QP_SHAPES = {1: (1, 1), 8: (8, 1), 32: (8, 4), 64: (8, 8), 256: (8, 32), 512: (8, 64)}
 #: (control points, obstacle points) of the filter-step targets.
 STEP_SHAPES = ((6, 1), (8, 32))
+#: The bundled arm's elements as it runs (:data:`closed_loop.DEFAULT_CAPSULES`): its five
+#: control points and the four link capsules between them (9 elements) × 32 obstacle points.
+CAPSULE_STEP_SHAPE = (5, 32)
 
 #: The bench's control points: the experiment's five, then three more on the links
 #: (name, frame, offset in the frame [m], radius [m]). The first k are used for k points.
@@ -136,11 +139,16 @@ def obstacle_cloud(cycle: Cycle, count: int) -> ObstacleSet:
                        np.tile(a, (count, 1)))
 
 
-def bench_config(points: int) -> closed_loop.ExperimentConfig:
-    """Return the experiment with the first ``points`` of :data:`BENCH_POINTS`."""
+def bench_config(points: int, capsules: bool = False) -> closed_loop.ExperimentConfig:
+    """Return the experiment with the first ``points`` of :data:`BENCH_POINTS`.
+
+    ``capsules``: with the bundled link capsules (their end points must be among the
+    points); else spheres only.
+    """
     cps = tuple(ControlPoint(name, frame, np.array(offset), radius)
                 for name, frame, offset, radius in BENCH_POINTS[:points])
-    return replace(closed_loop.ExperimentConfig(), control_points=cps)
+    config = replace(closed_loop.ExperimentConfig(), control_points=cps)
+    return config if capsules else replace(config, capsules=())
 
 
 class _Recorder:
@@ -171,8 +179,8 @@ def _recording(cycles: list[Cycle], qps: list[QPInstance], obstacles: int) -> It
     original = closed_loop.ArmSafetyFilter
 
     class RecordingFilter(original):  # type: ignore[misc, valid-type]
-        def __init__(self, robot, config, q0, max_obstacles=1):
-            super().__init__(robot, config, q0, max_obstacles=obstacles)
+        def __init__(self, robot, config, q0, max_obstacles=1, barriers=()):
+            super().__init__(robot, config, q0, max_obstacles=obstacles, barriers=barriers)
             self.qp = _Recorder(self.qp, qps)  # type: ignore[assignment]
 
         def step(self, plan_q, plan_v, box, u_des, dt_s=None):  # noqa: D102
@@ -199,18 +207,20 @@ def _recording_slice(seconds: float):
     return rec, rec.stamps_s[keep], rec.log_stamps_s[keep], rec.positions[keep]
 
 
-def record_run(seconds: float, points: int, obstacles: int
+def record_run(seconds: float, points: int, obstacles: int, capsules: bool = False
                ) -> tuple[list[Cycle], list[QPInstance]]:
     """Run the closed loop with that many control and obstacle points; return steps and QPs.
 
-    Uses the first ``seconds`` of the bag. Cycle i and QP i belong together (one QP per
-    filter step; the stale-data stops in between solve none and are not recorded).
+    Uses the first ``seconds`` of the bag; ``capsules``: with the link capsules too. Cycle i
+    and QP i belong together (one QP per filter step; the stale-data stops in between solve
+    none and are not recorded).
     """
     _, stamps, log_stamps, positions = _recording_slice(seconds)
     cycles: list[Cycle] = []
     qps: list[QPInstance] = []
     with _recording(cycles, qps, obstacles):
-        closed_loop.run_closed_loop(bench_config(points), stamps, log_stamps, positions)
+        closed_loop.run_closed_loop(bench_config(points, capsules), stamps, log_stamps,
+                                    positions)
     return cycles, qps
 
 
@@ -223,11 +233,12 @@ def window(cycles: list[Cycle], count: int) -> slice:
     return slice(start, start + count)
 
 
-def _filter(points: int, obstacles: int, cycles: list[Cycle], solver: str = 'proxqp'
-            ) -> ArmSafetyFilter:
-    cfg = closed_loop.ExperimentConfig().filter
-    cfg = replace(cfg, settings=replace(cfg.settings, qp_solver=solver))
-    return ArmSafetyFilter(bench_robot(points), cfg, cycles[0].chain_q, max_obstacles=obstacles)
+def _filter(points: int, obstacles: int, cycles: list[Cycle], solver: str = 'proxqp',
+            capsules: bool = False) -> ArmSafetyFilter:
+    config = bench_config(points, capsules)
+    cfg = replace(config.filter, settings=replace(config.filter.settings, qp_solver=solver))
+    return ArmSafetyFilter(bench_robot(points), cfg, cycles[0].chain_q, max_obstacles=obstacles,
+                           barriers=config.barriers())
 
 
 # --------------------------------------------------------------------------- reference
@@ -559,9 +570,15 @@ def bench_qp(m: int, instances: list[QPInstance], quick: bool) -> list[dict[str,
     return rows
 
 
-def bench_step(cycles: list[Cycle], points: int, obstacles: int) -> list[dict[str, Any]]:
-    """Part 2 for one shape: the whole filter step per configured solver, interleaved."""
-    filters = {name: _filter(points, obstacles, cycles, name) for name in QP_SOLVERS}
+def bench_step(cycles: list[Cycle], points: int, obstacles: int, capsules: bool = False
+               ) -> list[dict[str, Any]]:
+    """Part 2 for one shape: the whole filter step per configured solver, interleaved.
+
+    ``capsules``: with the bundled link capsules; the rows' ``capsules`` says how many, and
+    ``m`` counts their rows too ((points + capsules) × obstacles).
+    """
+    filters = {name: _filter(points, obstacles, cycles, name, capsules) for name in QP_SOLVERS}
+    links = len(closed_loop.DEFAULT_CAPSULES) if capsules else 0
     clouds = [obstacle_cloud(c, obstacles) for c in cycles]
     times: dict[str, list[float]] = {name: [] for name in filters}
     statuses: dict[str, dict[str, int]] = {name: {} for name in filters}
@@ -575,8 +592,9 @@ def bench_step(cycles: list[Cycle], points: int, obstacles: int) -> list[dict[st
             times[name].append(clock() - start)
             key = command.result.status.value
             statuses[name][key] = statuses[name].get(key, 0) + 1
-    return [{'part': 'filter_step', 'solver': name, 'm': points * obstacles, 'points': points,
-             'obstacles': obstacles, **_us(times[name]), 'max_error': None,
+    return [{'part': 'filter_step', 'solver': name, 'm': (points + links) * obstacles,
+             'points': points, 'capsules': links, 'obstacles': obstacles, **_us(times[name]),
+             'max_error': None,
              'status': 'ok', 'instances': len(cycles), 'fallbacks': statuses[name]}
             for name in filters]
 

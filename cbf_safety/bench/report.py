@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 
 from cbf_safety.bench import live as bench_live
-from cbf_safety.bench.offline import (EXACT_TOL, FULL_SECONDS, INSTANCES, QP_SHAPES,
-                                      QUICK_SECONDS, REPLAY_TARGET, STEP_SHAPES, TARGETS,
-                                      bench_qp, bench_replay, bench_step, record_run, window)
+from cbf_safety.bench.offline import (CAPSULE_STEP_SHAPE, EXACT_TOL, FULL_SECONDS, INSTANCES,
+                                      QP_SHAPES, QUICK_SECONDS, REPLAY_TARGET, STEP_SHAPES,
+                                      TARGETS, bench_qp, bench_replay, bench_step, record_run,
+                                      window)
 from cbf_safety.experiment.paths import default_out
 from cbf_safety.plotting import new_figure, save
 
@@ -88,7 +89,7 @@ def _add_ratios_and_targets(rows: list[dict[str, Any]]) -> None:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """Return the rows as a fixed-width text table."""
-    head = (f"{'part':<12} {'solver':<16} {'m':>4} {'pts×obs':>7} {'median µs':>10} "
+    head = (f"{'part':<12} {'solver':<16} {'m':>4} {'pts×obs':>9} {'median µs':>10} "
             f"{'p99 µs':>9} {'max µs':>9} {'ratio':>6} {'max error':>9} {'status':<8} target")
     lines = [head, '-' * len(head)]
 
@@ -120,7 +121,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
                 target += (f", else median {r['solver_median_us']:.0f} µs, "
                            f"p99 {r['solver_p99_us']:.0f} µs")
         shape = f"{r['points']}×{r['obstacles']}"
-        lines.append(f"{r['part']:<12} {r['solver'] or '—':<16} {r['m']:>4} {shape:>7} "
+        if r.get('capsules'):  # spheres and link capsules: elements × obstacles
+            shape = f"{r['points']}+{r['capsules']}c×{r['obstacles']}"
+        lines.append(f"{r['part']:<12} {r['solver'] or '—':<16} {r['m']:>4} {shape:>9} "
                      f"{number(r['median_us'], 10, 1)} {number(r['p99_us'], 9, 1)} "
                      f"{number(r['max_us'], 9, 0)} "
                      f"{ratio:>6} {error:>9} {r['status']:<8} {target}")
@@ -177,6 +180,10 @@ def run_bench(quick: bool = False, out: Path | None = None,
         if m is not None:
             rows.extend(bench_qp(m, qps[part], quick))
         rows.extend(bench_step(cycles[part], points, obstacles))
+    points, obstacles = CAPSULE_STEP_SHAPE  # the bundled arm as it runs: spheres and capsules
+    cycles, _ = record_run(seconds, points, obstacles, capsules=True)
+    part = window(cycles, INSTANCES[256][0 if quick else 1])
+    rows.extend(bench_step(cycles[part], points, obstacles, capsules=True))
     if out is None:
         out = default_out('bench', 'quick' if quick else 'full')
     out.mkdir(parents=True, exist_ok=True)

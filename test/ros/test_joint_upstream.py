@@ -71,11 +71,19 @@ def test_a_streamed_joint_target_drives_the_arm_and_its_loss_brakes_it(ros, kind
         return msg
 
     streaming = [True]
-    probe.node.create_timer(0.01, lambda: mocap.publish(box()))
-    probe.node.create_timer(0.02, lambda: streaming[0] and targets.publish(make(TARGET)))
     bad = Float64MultiArray(data=[0.0, 1.0]) if msg_type is Float64MultiArray else \
         JointTrajectory(joint_names=['nope'], points=[JointTrajectoryPoint(positions=[0.0])])
-    targets.publish(bad)  # refused with a warning, nothing else happens
+    bad_left = [25]  # the first half second: a malformed target before each good one
+
+    def send() -> None:
+        if bad_left[0] > 0:  # refused with a (throttled) warning, nothing else happens;
+            bad_left[0] -= 1  # sent more than once: the first may precede discovery
+            targets.publish(bad)
+        if streaming[0]:
+            targets.publish(make(TARGET))
+
+    probe.node.create_timer(0.01, lambda: mocap.publish(box()))
+    probe.node.create_timer(0.02, send)
 
     def arrived() -> bool:
         return bool(states) and np.abs(np.array(states[-1][1].position) - TARGET).max() < 0.01
