@@ -53,12 +53,21 @@ class ObstacleSet:
 
     ``radii``: (N,) each point's sphere radius, m, or None: every point has the filter's
     ``obstacle_radius`` (which is also the floor of a given radius).
+
+    ``segments``: (M, 2) int, a person's limbs as capsules between two of the points: row
+    (i, j) is the segment from point i to point j (a forearm from the elbow keypoint to the
+    wrist's), or None: no limbs. ``segment_radii``: (M,) each limb's radius around its
+    segment, m, floored at ``obstacle_radius`` as ``radii`` are, or None: every limb has
+    ``obstacle_radius``. Only :class:`~cbf_safety.core.limb_barrier.LimbBarrier` reads the
+    segments; the points themselves stay spheres for every barrier.
     """
 
     positions: np.ndarray
     velocities: np.ndarray
     accelerations: np.ndarray
     radii: np.ndarray | None = None
+    segments: np.ndarray | None = None
+    segment_radii: np.ndarray | None = None
 
     @staticmethod
     def empty() -> 'ObstacleSet':
@@ -69,6 +78,11 @@ class ObstacleSet:
     def count(self) -> int:
         """Number of obstacle points N."""
         return int(self.positions.shape[0])
+
+    @property
+    def segment_count(self) -> int:
+        """Number of limbs M (rows of ``segments``; 0 without them)."""
+        return 0 if self.segments is None else int(np.shape(self.segments)[0])
 
 
 def _per_joint(name: str, value: float | ArrayLike, n: int) -> np.ndarray:

@@ -55,8 +55,11 @@ interior, and a zero curvature term, as
 :class:`~cbf_safety.core.barriers.DistanceVelocityBarrier` does for coincident centres.
 
 Segment–segment (:func:`segment_segment_distance`, a person's limb as a capsule between two
-keypoints) is provided as a pure function, with its rates; the barrier itself takes
-obstacle points (:class:`~cbf_safety.core.arm_safety_filter.ObstacleSet`), each a sphere.
+keypoints) is provided as a pure function, with its rates; this barrier takes the obstacle
+points (:class:`~cbf_safety.core.arm_safety_filter.ObstacleSet`), each a sphere, and
+:class:`~cbf_safety.core.limb_barrier.LimbBarrier` the limbs between them. The helpers both
+share (checked capsules, their control points, the component-major rates, the gain summed
+in a fixed order) live here.
 Lengths in m, velocities in m/s, accelerations in m/s².
 """
 
@@ -132,8 +135,8 @@ def _fallback_normal(u: np.ndarray, interior: np.ndarray) -> np.ndarray:
         (3,) + (1,) * len(shape)))
 
 
-def _segment_point(side_a: np.ndarray, span: np.ndarray, obstacle: np.ndarray
-                   ) -> tuple[np.ndarray, ...]:
+def segment_point_rates(side_a: np.ndarray, span: np.ndarray, obstacle: np.ndarray
+                        ) -> tuple[np.ndarray, ...]:
     """Return ρ, ρ̇, ρ̈, s, ṡ and n of segments against points, component-major.
 
     Args:
@@ -253,7 +256,7 @@ def segment_point_distance(a: ArrayLike, b: ArrayLike, o: ArrayLike,
     side_a = _component_major((a, velocity[0], acceleration[0]), like)
     side_b = _component_major((b, velocity[1], acceleration[1]), like)
     obstacle = _component_major((o, velocity[2], acceleration[2]), like)
-    rho, rate, accel, s, s_dot, normal = _segment_point(side_a, side_b - side_a, obstacle)
+    rho, rate, accel, s, s_dot, normal = segment_point_rates(side_a, side_b - side_a, obstacle)
     closest = side_a[0] + s * (side_b[0] - side_a[0])
     return SegmentPointDistance(*(np.asarray(x) for x in (rho, rate, accel, s, s_dot)),
                                 np.moveaxis(normal, 0, -1), np.moveaxis(closest, 0, -1))
@@ -357,6 +360,33 @@ def segment_segment_distance(p0: ArrayLike, p1: ArrayLike, q0: ArrayLike, q1: Ar
     first0, first1, second0, second1 = (
         _component_major((x, velocity[i], acceleration[i]), like) for i, x in enumerate(ends))
     span_u, span_v = first1 - first0, second1 - second0
+    rho, rate, accel, s, t, s_rate, t_rate, normal = segment_segment_rates(
+        first0, span_u, second0, span_v)
+    c1 = first0[0] + s * span_u[0]
+    c2 = second0[0] + t * span_v[0]
+    return SegmentSegmentDistance(rho, rate, accel, s, t, s_rate, t_rate,
+                                  np.moveaxis(normal, 0, -1), np.moveaxis(c1, 0, -1),
+                                  np.moveaxis(c2, 0, -1))
+
+
+def segment_segment_rates(first0: np.ndarray, span_u: np.ndarray, second0: np.ndarray,
+                          span_v: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Return ρ, ρ̇, ρ̈, s, t, ṡ, ṫ and n of segment pairs, component-major.
+
+    The core of :func:`segment_segment_distance`, without its checks and conversions (for
+    a barrier's hot path).
+
+    Args:
+        first0: (3, 3, ...) the first segment's start p0: position, velocity, acceleration
+            (the first axis), x, y, z (the second).
+        span_u: (3, 3, ...) u = p1 − p0, u̇ and ü likewise.
+        second0, span_v: (3, 3, ...) the second segment's q0 and v = q1 − q0 likewise; the
+            trailing axes of all four broadcast.
+
+    Returns:
+        ρ, ρ̇, ρ̈, s, t, ṡ, ṫ of the broadcast shape and n (3, ...), from the second segment
+        to the first.
+    """
     u, v = span_u[0], span_v[0]
     s, t = _closest_parameters(u, v, first0[0] - second0[0])
     # e, w (frozen-σ relative velocity), frozen-σ relative acceleration.
@@ -384,11 +414,26 @@ def segment_segment_distance(p0: ArrayLike, p1: ArrayLike, q0: ArrayLike, q1: Ar
     curvature = np.where(close, 0.0,
                          (np.add.reduce(w * w, 0) - rate * rate - sliding) / safe_rho)
     accel = np.add.reduce(normal * pair[2], 0) + curvature
-    c1 = first0[0] + s * u
-    c2 = second0[0] + t * v
-    return SegmentSegmentDistance(rho, rate, accel, s, t, s_rate, t_rate,
-                                  np.moveaxis(normal, 0, -1), np.moveaxis(c1, 0, -1),
-                                  np.moveaxis(c2, 0, -1))
+    return rho, rate, accel, s, t, s_rate, t_rate, normal
+
+
+def fixed_order_gain(coefficients: np.ndarray, jacobians: np.ndarray,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """Return Σ_c coefficients[..., c] J_c, the products summed in the order c = 0, 1, ...
+
+    Not a stacked matmul: BLAS may sum a product differently with the alignment of a fresh
+    array, and a replay must give the same command bit for bit (test_closed_loop's
+    determinism test).
+
+    Args:
+        coefficients: (..., C) e.g. [(1 − s)n, s n] of a capsule's two ends (C = 6).
+        jacobians: (..., C, n) the matching rows of the control points' Jacobians.
+        out: (..., n) where to write the result (None: a new array).
+    """
+    out = np.multiply(coefficients[..., 0, None], jacobians[..., 0, :], out=out)
+    for c in range(1, coefficients.shape[-1]):
+        out += coefficients[..., c, None] * jacobians[..., c, :]
+    return out
 
 
 # --------------------------------------------------------------------------- the barrier
@@ -433,6 +478,49 @@ def _as_capsule(given: Any) -> Capsule:
         return Capsule(*given)
     raise ConfigError(f'a capsule must be a Capsule or (name, start point, end point, '
                       f'radius_m), got {given!r}')
+
+
+def checked_capsules(what: str, capsules: Any, *, required: bool) -> tuple[Capsule, ...]:
+    """Return the capsules given as :class:`Capsule` tuples, checked.
+
+    Args:
+        what: the barrier, for the messages (e.g. "capsule barrier 'capsules'").
+        capsules: a sequence of Capsules or (name, start point, end point, radius_m).
+        required: whether an empty sequence is refused.
+
+    Raises:
+        ConfigError: not a sequence of capsules, none when required, or a name used twice.
+    """
+    if isinstance(capsules, (str, Capsule)):
+        raise ConfigError(f'{what}: capsules must be a sequence of capsules, got '
+                          f'{capsules!r}')
+    checked = tuple(_as_capsule(c) for c in capsules)
+    if required and not checked:
+        raise ConfigError(f'{what} needs at least one capsule')
+    names = [c.name for c in checked]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f'{what}: capsule names must be unique, {", ".join(twice)} used '
+                          f'twice')
+    return checked
+
+
+def capsule_ends(what: str, capsules: Sequence[Capsule], robot: RobotModel
+                 ) -> tuple[list[int], list[int]]:
+    """Return the control-point indices of the capsules' starts and ends on this robot.
+
+    Raises:
+        ConfigError: a capsule names a control point the robot does not have.
+    """
+    points = [p.name for p in robot.control_points]
+    index = {name: i for i, name in enumerate(points)}
+    unknown = [(c.name, end) for c in capsules for end in (c.start, c.end)
+               if end not in index]
+    if unknown:
+        listed = ', '.join(f'{end!r} (capsule {capsule!r})' for capsule, end in unknown)
+        raise ConfigError(f'{what} names unknown control points {listed}; the robot has: '
+                          f'{", ".join(points) or "none"}')
+    return [index[c.start] for c in capsules], [index[c.end] for c in capsules]
 
 
 @dataclass(frozen=True)
@@ -486,17 +574,8 @@ class CapsuleBarrier:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f'capsule barrier name must be a non-empty string, got '
                               f'{self.name!r}')
-        if isinstance(self.capsules, (str, Capsule)):
-            raise ConfigError(f'capsule barrier {self.name!r}: capsules must be a sequence '
-                              f'of capsules, got {self.capsules!r}')
-        capsules = tuple(_as_capsule(c) for c in self.capsules)
-        if not capsules:
-            raise ConfigError(f'capsule barrier {self.name!r} needs at least one capsule')
-        names = [c.name for c in capsules]
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise ConfigError(f'capsule barrier {self.name!r}: capsule names must be unique, '
-                              f'{", ".join(twice)} used twice')
+        capsules = checked_capsules(f'capsule barrier {self.name!r}', self.capsules,
+                                    required=True)
         object.__setattr__(self, 'capsules', capsules)
 
     def bind(self, robot: RobotModel, config: ArmSafetyFilterConfig) -> CapsuleBarrier:
@@ -505,16 +584,7 @@ class CapsuleBarrier:
         Raises:
             ConfigError: a capsule names a control point the robot does not have.
         """
-        points = [p.name for p in robot.control_points]
-        index = {name: i for i, name in enumerate(points)}
-        unknown = [(c.name, end) for c in self.capsules for end in (c.start, c.end)
-                   if end not in index]
-        if unknown:
-            listed = ', '.join(f'{end!r} (capsule {capsule!r})' for capsule, end in unknown)
-            raise ConfigError(f'capsule barrier {self.name!r} names unknown control points '
-                              f'{listed}; the robot has: {", ".join(points) or "none"}')
-        start = [index[c.start] for c in self.capsules]
-        end = [index[c.end] for c in self.capsules]
+        start, end = capsule_ends(f'capsule barrier {self.name!r}', self.capsules, robot)
         margin = float(config.safety_margin)
         obstacle_radius = float(config.obstacle_radius)
         radii = np.array([c.radius_m for c in self.capsules])
@@ -580,7 +650,7 @@ class CapsuleBarrier:
         span = robot[:, :, capsules:] - side_a
         obstacle = np.array((obstacles.positions.T, obstacles.velocities.T,
                              obstacles.accelerations.T), dtype=float)[:, :, None, :]
-        rho, d_dot, drift, s, _, normal = _segment_point(side_a, span, obstacle)  # (L, N)
+        rho, d_dot, drift, s, _, normal = segment_point_rates(side_a, span, obstacle)
         d = rho - state.clearance
         radii = obstacles.radii
         if radii is not None:
@@ -597,12 +667,7 @@ class CapsuleBarrier:
         np.subtract(normal_t, coefficients[:, :, 3:], out=coefficients[:, :, :3])
         jacobians = np.take(snapshot.jacobians, state.interleaved, axis=0).reshape(
             capsules, 1, 6, n)
-        # Six products summed in a fixed order, not a stacked matmul: BLAS may sum a
-        # product differently with the alignment of a fresh array, and a replay must give
-        # the same command bit for bit (test_closed_loop's determinism test).
-        gain = coefficients[:, :, 0, None] * jacobians[:, :, 0]
-        for k in range(1, 6):
-            gain += coefficients[:, :, k, None] * jacobians[:, :, k]
+        gain = fixed_order_gain(coefficients, jacobians)                  # (L, N, n)
         gain = gain.transpose(1, 0, 2).reshape(count * capsules, n)
         # (L, N) -> rows j·L + l.
         return d.T.reshape(-1), d_dot.T.reshape(-1), gain, drift.T.reshape(-1)
