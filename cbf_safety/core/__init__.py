@@ -36,6 +36,7 @@ _EXPORTS: dict[str, str] = {
     'BoxBarrier': 'arm_barriers',
     'distance_velocity_rows': 'arm_barriers',
     'Capsule': 'capsule_barrier', 'CapsuleBarrier': 'capsule_barrier',
+    'LimbBarrier': 'limb_barrier',
     'JointTargetTracker': 'joint_nominal',
     'JointTargetTrackerConfig': 'joint_nominal',
     # the QP
@@ -86,7 +87,7 @@ __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_pat
            'ArmSafetyFilter', 'ArmSafetyFilterConfig', 'ArmCommand', 'ObstacleSet',
            'ArmBarrier', 'ObstacleBarrier', 'PlaneBarrier', 'BoxBarrier',
            'distance_velocity_rows', 'JointTargetTracker', 'JointTargetTrackerConfig',
-           'Capsule', 'CapsuleBarrier',
+           'Capsule', 'CapsuleBarrier', 'LimbBarrier',
            'SafetyFilterQP', 'SafetyFilterSettings', 'FilterStatus', 'FilterResult',
            'BarrierRows', 'DoubleIntegratorBarrier', 'SphereBarrier', 'CircleBarrier',
            'DistanceVelocityBarrier', 'EnergyBarrier', 'CycleSupervisor', 'SupervisorConfig',
@@ -126,6 +127,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from cbf_safety.core.errors import (BadInputError, CbfSafetyError, ConfigError,
                                         ModelLoadError)
     from cbf_safety.core.inverse_kinematics import solve_pose
+    from cbf_safety.core.limb_barrier import LimbBarrier
     from cbf_safety.core.joint_nominal import JointTargetTracker, JointTargetTrackerConfig
     from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
     from cbf_safety.core.obstacle_states import ObstacleStates
