@@ -14,20 +14,13 @@ import numpy as np
 import pytest
 
 from cbf_safety.core import (ArmBarrier, ArmSafetyFilter, ArmSafetyFilterConfig, Capsule,
-                             CapsuleBarrier, ConfigError, ControlPoint, ObstacleBarrier,
-                             ObstacleSet, RobotModel, bundled_urdf_path)
+                             CapsuleBarrier, ConfigError, ObstacleBarrier, ObstacleSet,
+                             RobotModel)
 from cbf_safety.core.capsule_barrier import segment_point_distance, segment_segment_distance
+from support.capsule_arm import (CAPSULES, POINTS, Q0, capsule_arm, dense_distance,
+                                 joint_path, parabola)
 
 CONFIG = ArmSafetyFilterConfig()
-
-#: Control points at the ends of the links (name, frame, offset m, radius m); 'side' is off
-#: its frame's origin, so the capsule to it checks the offsets too.
-POINTS = (('shoulder', 'link_2', (0.0, 0.0, 0.0), 0.10), ('elbow', 'elbow', (0.0, 0.0, 0.0), 0.10),
-          ('wrist', 'wrist', (0.0, 0.0, 0.0), 0.10), ('flange', 'flange', (0.0, 0.0, 0.0), 0.08),
-          ('side', 'link_4', (0.2, 0.1, 0.05), 0.05))
-CAPSULES = (('upper_arm', 'shoulder', 'elbow', 0.10), ('forearm', 'elbow', 'wrist', 0.10),
-            ('hand', 'wrist', 'flange', 0.08), ('side', 'side', 'flange', 0.05))
-Q0 = np.array([-0.46, 0.3, -0.3, 0.0, -1.3, 0.0])
 
 #: How far h may dip below 0 at Δt = 8 ms, m (see test_cell_barriers.DIP_M).
 DIP_M = 2.5e-3
@@ -36,25 +29,13 @@ DIP_M = 2.5e-3
 @pytest.fixture(scope='module')
 def robot() -> RobotModel:
     """The bundled arm with control points at its links' ends and the task frame tool0."""
-    points = [ControlPoint(name, frame, np.array(offset), radius)
-              for name, frame, offset, radius in POINTS]
-    return RobotModel(bundled_urdf_path('fanuc_cr15ia_like'), points, 'tool0')
+    return capsule_arm()
 
 
 @pytest.fixture(scope='module')
 def capsules(robot) -> CapsuleBarrier:
     """The four capsules, bound to the robot and the default filter config."""
     return CapsuleBarrier(CAPSULES).bind(robot, CONFIG)
-
-
-def _dense_distance(a, b, o, samples: int = 200_001) -> float:
-    """min over s of ‖a + s(b − a) − o‖ on a dense grid of s."""
-    s = np.linspace(0.0, 1.0, samples)[:, None]
-    return float(np.sqrt((((a + s * (b - a)) - o) ** 2).sum(axis=1)).min())
-
-
-def _parabola(p, v, a, t):
-    return p + v * t + 0.5 * a * t * t, v + a * t
 
 
 # --------------------------------------------------------------------------- segment–point
@@ -66,7 +47,7 @@ def test_segment_point_distance_is_that_of_a_dense_sampling() -> None:
     for _ in range(20):
         a, b, o = rng.normal(size=(3, 3))
         result = segment_point_distance(a, b, o)
-        assert float(result.distance) == pytest.approx(_dense_distance(a, b, o), abs=1e-9)
+        assert float(result.distance) == pytest.approx(dense_distance(a, b, o), abs=1e-9)
         np.testing.assert_allclose(result.closest, a + result.s * (b - a), atol=1e-15)
         assert np.linalg.norm(result.closest - o) == pytest.approx(float(result.distance))
     a = np.array([0.1, 0.2, 0.3])
@@ -105,7 +86,7 @@ def test_segment_point_rates_match_finite_differences(case: str) -> None:
         velocity[1], accel[1] = velocity[0], accel[0]   # b moves with a
 
     def at(t: float):
-        moving = [_parabola(ends[i], velocity[i], accel[i], t) for i in range(3)]
+        moving = [parabola(ends[i], velocity[i], accel[i], t) for i in range(3)]
         return segment_point_distance(*(p for p, _ in moving), [v for _, v in moving], accel)
     eps = 1e-5
     now, before, after = at(0.0), at(-eps), at(eps)
@@ -164,7 +145,7 @@ def test_segment_segment_distance_and_rates(case: str) -> None:
     assert ((0 < result.s < 1), (0 < result.t < 1)) == free
 
     def at(t: float):
-        moving = [_parabola(ends[i], velocity[i], accel[i], t) for i in range(4)]
+        moving = [parabola(ends[i], velocity[i], accel[i], t) for i in range(4)]
         return segment_segment_distance(*(p for p, _ in moving), [v for _, v in moving],
                                         accel)
     eps = 1e-5
@@ -204,7 +185,7 @@ OBSTACLE_ACCELERATION = np.array([0.5, 0.2, -0.4])
 
 def _obstacles(points: np.ndarray, t: float, radii=None) -> ObstacleSet:
     """The points moving on one parabola each (all with the same velocity, acceleration)."""
-    p, v = _parabola(points, OBSTACLE_VELOCITY, OBSTACLE_ACCELERATION, t)
+    p, v = parabola(points, OBSTACLE_VELOCITY, OBSTACLE_ACCELERATION, t)
     return ObstacleSet(p, np.broadcast_to(v, p.shape).copy(),
                        np.broadcast_to(OBSTACLE_ACCELERATION, p.shape).copy(), radii)
 
@@ -232,7 +213,7 @@ def test_capsule_distance_is_that_of_a_dense_sampling_in_row_order(robot, capsul
     for j, point in enumerate(points):
         for i, (_, start, end, radius) in enumerate(CAPSULES):
             a, b = snap.positions[names.index(start)], snap.positions[names.index(end)]
-            expected = (_dense_distance(a, b, point) - radius - max(radii[j], 0.05)
+            expected = (dense_distance(a, b, point) - radius - max(radii[j], 0.05)
                         - CONFIG.safety_margin)
             assert d[j * count + i] == pytest.approx(expected, abs=1e-9), (j, i)
     rows = capsules.rows(snap, _obstacles(points, 0.0, radii))
@@ -245,15 +226,6 @@ def test_capsule_distance_is_that_of_a_dense_sampling_in_row_order(robot, capsul
     np.testing.assert_allclose(d - without, -np.repeat(np.maximum(radii - 0.05, 0.0), count))
 
 
-def _joint_path(t: float):
-    """q(t) = q0 + A sin(ωt + φ), its q̇; and q̈(0)."""
-    rng = np.random.default_rng(4)
-    amp, omega, phase = rng.uniform(0.1, 0.3, 6), rng.uniform(1.0, 3.0, 6), rng.uniform(0, 6, 6)
-    q = Q0 + amp * np.sin(omega * t + phase)
-    v = amp * omega * np.cos(omega * t + phase)
-    return q, v, -amp * omega ** 2 * np.sin(omega * t + phase)
-
-
 def test_capsule_rates_on_the_arm_match_finite_differences(robot, capsules) -> None:
     """Along a smooth joint trajectory, the points moving too: ḋ = d/dt d and
     d̈ = drift + gain·q̈ = d/dt ḋ for every pair, closest points in the interior and at
@@ -262,11 +234,11 @@ def test_capsule_rates_on_the_arm_match_finite_differences(robot, capsules) -> N
     points = _obstacles_around(robot, Q0)
 
     def at(t: float):
-        q, v, _ = _joint_path(t)
+        q, v, _ = joint_path(t)
         snap = robot.snapshot(q, v)
         obstacles = _obstacles(points, t)
         return capsules.distance_rates(snap, obstacles), capsules.rows(snap, obstacles)
-    q, _, qdd = _joint_path(0.0)
+    q, _, qdd = joint_path(0.0)
     s = _regions(robot, capsules, q, points)
     assert np.any((s > 0.05) & (s < 0.95)) and np.any(s == 0.0) and np.any(s == 1.0)
     eps = 1e-5
@@ -308,7 +280,7 @@ def test_a_capsule_from_a_point_to_itself_is_the_sphere_of_the_obstacle_barrier(
     sphere = CapsuleBarrier([('elbow', 'elbow', 'elbow', 0.10)], name='sphere')
     sphere = sphere.bind(robot, CONFIG)
     points = _obstacles_around(robot, Q0)
-    snap = robot.snapshot(*_joint_path(0.3)[:2])
+    snap = robot.snapshot(*joint_path(0.3)[:2])
     obstacles = _obstacles(points, 0.0, np.linspace(0.0, 0.2, len(points)))
     got = sphere.rows(snap, obstacles)
     every = ObstacleBarrier.from_config(robot, CONFIG).rows(snap, obstacles)
