@@ -23,25 +23,25 @@ Q0 = np.array([-0.46, 0.3, -0.3, 0.0, -1.3, 0.0])
 
 
 def capsule_arm() -> RobotModel:
-    """The bundled arm with the control points of ``POINTS`` and the task frame tool0."""
+    """Return the bundled arm with the control points of ``POINTS``, task frame tool0."""
     points = [ControlPoint(name, frame, np.array(offset), radius)
               for name, frame, offset, radius in POINTS]
     return RobotModel(bundled_urdf_path('fanuc_cr15ia_like'), points, 'tool0')
 
 
 def dense_distance(a, b, o, samples: int = 200_001) -> float:
-    """min over s of ‖a + s(b − a) − o‖ on a dense grid of s."""
+    """Return min over s of ‖a + s(b − a) − o‖ on a dense grid of s."""
     s = np.linspace(0.0, 1.0, samples)[:, None]
     return float(np.sqrt((((a + s * (b - a)) - o) ** 2).sum(axis=1)).min())
 
 
 def parabola(p, v, a, t):
-    """Position and velocity at t of a point starting at p with velocity v, acceleration a."""
+    """Return position and velocity at t from p with velocity v and acceleration a."""
     return p + v * t + 0.5 * a * t * t, v + a * t
 
 
 def joint_path(t: float):
-    """q(t) = q0 + A sin(ωt + φ), its q̇ and its q̈ (fixed A, ω, φ)."""
+    """Return q(t) = q0 + A sin(ωt + φ), its q̇ and its q̈ (fixed A, ω, φ)."""
     rng = np.random.default_rng(4)
     amp, omega, phase = rng.uniform(0.1, 0.3, 6), rng.uniform(1.0, 3.0, 6), rng.uniform(0, 6, 6)
     q = Q0 + amp * np.sin(omega * t + phase)
