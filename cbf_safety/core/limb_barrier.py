@@ -43,8 +43,12 @@ and J̇q̇ from the model's snapshot, Pinocchio). So d̈ is affine in q̈:
 Occluded keypoints: a limb with a non-finite position, velocity or acceleration at either
 end (or a non-finite radius) gives inactive rows: d = :data:`INACTIVE_DISTANCE_M`, ḋ = 0,
 gain and drift 0, so h = d and the row 0·q̈ ≥ −γd always holds; the row count and order do
-not change with occlusion (``ArmCommand.cell_barrier[name]`` stays aligned). The visible
-keypoint is still covered by the point rows of the obstacle barrier.
+not change with occlusion (``ArmCommand.cell_barrier[name]`` stays aligned), and no NaN
+reaches the QP from this barrier. The visible keypoint stays covered by the obstacle
+barrier's point rows; that barrier has no such rule for the occluded point itself (NaN
+rows: the QP fails and the filter stops), so drop or hold such a point upstream, as
+:mod:`~cbf_safety.core.obstacle_inputs` drops non-finite samples, keeping the indices of
+``segments`` valid.
 
 Lengths in m, velocities in m/s, accelerations in m/s² (rad, rad/s, rad/s² for joints).
 """
