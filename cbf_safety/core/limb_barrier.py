@@ -46,9 +46,9 @@ gain and drift 0, so h = d and the row 0·q̈ ≥ −γd always holds; the row c
 not change with occlusion (``ArmCommand.cell_barrier[name]`` stays aligned), and no NaN
 reaches the QP from this barrier. The visible keypoint stays covered by the obstacle
 barrier's point rows; that barrier has no such rule for the occluded point itself (NaN
-rows: the QP fails and the filter stops), so drop or hold such a point upstream, as
-:mod:`~cbf_safety.core.obstacle_inputs` drops non-finite samples, keeping the indices of
-``segments`` valid.
+rows: the QP fails and the filter stops): upstream, hold such a point or drop it (as
+:mod:`~cbf_safety.core.obstacle_inputs` drops non-finite samples) and re-index
+``segments``.
 
 Lengths in m, velocities in m/s, accelerations in m/s² (rad, rad/s, rad/s² for joints).
 """
