@@ -85,7 +85,8 @@ def test_the_node_is_the_supervisor_its_input_log_replays_to_the_same_commands(r
 
     config = experiment_config(_FILE)
     values = dict(SF, qp_solver='daqp')
-    safety = ArmSafetyFilter(config.robot(), filter_config(values), np.zeros(6))
+    safety = ArmSafetyFilter(config.robot(), filter_config(values), np.zeros(6),
+                             barriers=config.barriers())  # the node's: the link capsules
     assert safety.qp.solver == 'daqp'
     records = [json.loads(line) for line in journal.read_text().splitlines()]
     # Each input with its stamp and the node-clock time it arrived, in arrival order.
@@ -215,7 +216,8 @@ def test_a_robot_restarted_elsewhere_gets_no_command_step(ros, tmp_path):
     assert processes.stop('safety_filter') == 0, processes.log('safety_filter')
 
     config = experiment_config(_FILE)
-    safety = ArmSafetyFilter(config.robot(), filter_config(SF), np.zeros(6))
+    safety = ArmSafetyFilter(config.robot(), filter_config(SF), np.zeros(6),
+                             barriers=config.barriers())
     supervisor = CycleSupervisor(safety, supervisor_config(SF))
     records = [json.loads(line) for line in journal.read_text().splitlines()]
     worst, reanchored, measured, where = 0.0, 0, None, None

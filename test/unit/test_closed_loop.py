@@ -172,18 +172,34 @@ def test_stale_obstacle_stops_the_robot_and_recovers() -> None:
     assert np.abs(log.v_cmd[moving_again]).max() > 0.1
 
 
-def test_runs_are_deterministic(bag_logs) -> None:
-    """Same recording, same config: identical logs (apart from measured compute times)."""
-    _, first = bag_logs['approach_retreat']
-    second = run_closed_loop(CONFIG, *_slice('approach_retreat'))
+def _assert_same_logs(first: ClosedLoopLog, second: ClosedLoopLog, atol: float) -> None:
     for item in fields(ClosedLoopLog):
         if item.name in TIMING_FIELDS:
             continue
         a, b = getattr(first, item.name), getattr(second, item.name)
-        if isinstance(a, np.ndarray):
+        if isinstance(a, np.ndarray) and a.dtype.kind == 'f' and atol:
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=atol, err_msg=item.name)
+        elif isinstance(a, np.ndarray):
             np.testing.assert_array_equal(a, b, err_msg=item.name)
         else:
             assert a == b, item.name
+
+
+def test_runs_are_deterministic(bag_logs) -> None:
+    """Same recording, same config: the same logs (apart from measured compute times).
+
+    With DAQP bit for bit. With ProxQP (the default) every decision, status and count is the
+    same and every number within 1e-12: ProxQP's vectorised Eigen kernels sum in an order
+    set by where its own working arrays happen to lie in memory (measured: a few ULP, 3e-17
+    rad in q_cmd, in a few % of the cycles of a run with the link capsules' rows).
+    """
+    _, first = bag_logs['approach_retreat']
+    second = run_closed_loop(CONFIG, *_slice('approach_retreat'))
+    _assert_same_logs(first, second, atol=1e-12)
+    exact = replace(CONFIG, filter=replace(CONFIG.filter, settings=replace(
+        CONFIG.filter.settings, qp_solver='daqp')))
+    runs = [run_closed_loop(exact, *_slice('approach_retreat')) for _ in range(2)]
+    _assert_same_logs(*runs, atol=0.0)
 
 
 def test_bad_input_raises() -> None:
