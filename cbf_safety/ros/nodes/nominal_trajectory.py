@@ -78,7 +78,7 @@ class NominalTrajectoryNode(CbfNode):
         self._scales.append((now_s(self), min(max(value, 0.0), 1.0)))
 
     def speed_scale(self) -> float:
-        """The speed scale the task obeys now (see the module docstring)."""
+        """Return the speed scale the task obeys now (see the module docstring)."""
         if not self._scales:
             return 1.0
         newest = self._scales[-1][0]

@@ -319,8 +319,10 @@ class SafetyFilterNode(CbfNode):
         self._find_sample()
 
     def _on_estimate(self, msg: MultiDOFJointTrajectory) -> None:
-        """Keep the stamp of a tracker estimate (for ``/safety_filter/timing``), and for SSM
-        the estimate itself (SSM measures the separation now, not at t + τ)."""
+        """Keep the stamp of a tracker estimate (for ``/safety_filter/timing``).
+
+        For SSM the estimate itself too: SSM measures the separation now, not at t + τ.
+        """
         if self.monitor is not None:
             try:
                 self._persons = obstacle_states(msg)
@@ -409,8 +411,11 @@ class SafetyFilterNode(CbfNode):
     # -- the control cycle
 
     def _separation_scale(self, now: float) -> float:
-        """SSM's speed scale s at ``now``: 0 without a measured robot or a fresh estimate
-        (older than ``obstacle_timeout``), 1 with nobody in view."""
+        """Return SSM's speed scale s at ``now``.
+
+        0 without a measured robot or a fresh estimate (older than ``obstacle_timeout``), 1
+        with nobody in view.
+        """
         assert self.monitor is not None
         persons, measured = self._persons, self._measured
         if (persons is None or measured is None
