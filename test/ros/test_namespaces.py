@@ -207,7 +207,8 @@ def test_two_arms_in_namespaces_on_one_domain_each_keep_their_own_obstacle_clear
 
     # At 0.25 m/s the line's reference passes y = 0.15 after 2.2 s; a loaded machine is slower.
     passed = probe.spin_until(arm1_passed_the_arm2_box, 30.0)
-    probe.spin_for(1.0)
+    probe.spin_for(1.0)  # and enough of /arm2 held at its box to judge, however loaded
+    probe.spin_until(lambda: len(states['arm2']) - started > 200, 10.0)
 
     logs = {key: processes.log(key)[-2000:] for key in processes.processes}
     for key, process in processes.processes.items():
