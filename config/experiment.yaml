@@ -47,6 +47,9 @@ safety_filter:
     capsule_starts: [upper_arm_mid, elbow, forearm_mid, wrist]   # link capsules between
     capsule_ends: [elbow, forearm_mid, wrist, flange]             # control points; [''] = none
     capsule_radii: [0.12, 0.1, 0.1, 0.08]   # [m]
+    limb_starts: [-1]         # a person's limbs: capsules between keypoint indices; [-1] =
+    limb_ends: [-1]           # none (the bundled person's arms: config/person_limbs.yaml)
+    limb_radii: [0.0]         # [m] per limb, floored at obstacle_radius
     obstacle_radius: 0.05     # [m], the tracked box corner
     safety_margin: 0.05       # [m], inside the filter only
     max_joint_velocity: [2.0]        # [rad/s], one value or one per joint

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cbf_safety.core.capsule_barrier import segment_point_distance
+from cbf_safety.core.capsule_barrier import segment_point_distance, segment_segment_distance
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
 
@@ -171,6 +171,37 @@ def arm_surface(points: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
             np.concatenate([radii, np.repeat(capsule_radii, count)]))
 
 
+def limb_separations(points: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
+                     capsule_ends: np.ndarray, capsule_radii: np.ndarray,
+                     person_points: np.ndarray, segments: np.ndarray,
+                     segment_radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return S and v_r (each (E, M)) of every arm element against every limb of a person.
+
+    The elements are the control-point spheres (points (k, 3) m, velocities (k, 3) m/s,
+    radii (k,) m) and the link capsules (``capsule_ends`` (L, 2), ``capsule_radii`` (L,) m);
+    a limb is the segment between two person points (``segments`` (M, 2) indices into
+    ``person_points`` (P, 3) m) with radius ``segment_radii`` (M,) m. S is measured between
+    the nearest points of the element and of the limb (surface to surface), v_r is the
+    velocity of the element's material point there along the unit vector toward the limb's.
+    """
+    a = person_points[segments[:, 0]][None, :, :]                     # (1, M, 3)
+    b = person_points[segments[:, 1]][None, :, :]
+    sphere = segment_point_distance(a, b, points[:, None, :])         # (k, M)
+    towards = [sphere.normal]                                         # n: point to limb
+    separation = [sphere.distance - radii[:, None]]
+    moving = [np.broadcast_to(velocities[:, None, :], towards[0].shape)]
+    if capsule_ends.size:
+        start, end = capsule_ends[:, 0], capsule_ends[:, 1]
+        link = segment_segment_distance(points[start, None, :], points[end, None, :], a, b)
+        s = link.s[:, :, None]                                        # (L, M, 1)
+        towards.append(-link.normal)                                  # n: limb to capsule
+        separation.append(link.distance - capsule_radii[:, None])
+        moving.append((1.0 - s) * velocities[start, None, :] + s * velocities[end, None, :])
+    unit, velocity = np.concatenate(towards), np.concatenate(moving)
+    closing = np.einsum('ijk,ijk->ij', unit, velocity)
+    return np.concatenate(separation) - segment_radii[None, :], closing
+
+
 class SeparationMonitor:
     """SSM for one arm: the speed scale s of its measured motion against the persons' points.
 
@@ -195,7 +226,8 @@ class SeparationMonitor:
                              f'{self.capsule_radii_m.shape[0]} capsule radii')
 
     def scale(self, positions: ArrayLike, velocities: ArrayLike, person_points: ArrayLike,
-              person_radii_m: ArrayLike) -> float:
+              person_radii_m: ArrayLike, segments: ArrayLike | None = None,
+              segment_radii_m: ArrayLike | None = None) -> float:
         """Return :func:`speed_scale` of the arm at this state against the person points.
 
         Args:
@@ -203,12 +235,26 @@ class SeparationMonitor:
             velocities: (k, 3) their velocities, m/s.
             person_points: (P, 3) the tracked points of the persons, m; none: s = 1.
             person_radii_m: (P,) their radii, m.
+            segments: (M, 2) the persons' limbs, indices into the points (see
+                :func:`~cbf_safety.core.person_limbs.limb_segments`); None: no limbs. Each
+                limb counts with its nearest point (:func:`limb_separations`).
+            segment_radii_m: (M,) the limbs' radii, m (floored at the points' floor, the
+                caller's obstacle radius, as the radii are).
         """
         persons = np.asarray(person_points, dtype=float).reshape(-1, 3)
         if not persons.shape[0]:
             return 1.0
-        points, moving, radii = arm_surface(
-            np.asarray(positions, dtype=float), np.asarray(velocities, dtype=float),
-            self.point_radii_m, self.capsule_ends, self.capsule_radii_m, persons)
+        position = np.asarray(positions, dtype=float)
+        velocity = np.asarray(velocities, dtype=float)
+        points, moving, radii = arm_surface(position, velocity, self.point_radii_m,
+                                            self.capsule_ends, self.capsule_radii_m, persons)
         separation, closing = pair_separations(points, moving, radii, persons, person_radii_m)
+        if segments is not None and np.size(segments):
+            limbs = np.asarray(segments, dtype=np.intp).reshape(-1, 2)
+            limb_s, limb_v = limb_separations(
+                position, velocity, self.point_radii_m, self.capsule_ends,
+                self.capsule_radii_m, persons, limbs,
+                np.asarray(segment_radii_m, dtype=float).reshape(-1))
+            separation = np.concatenate([separation.ravel(), limb_s.ravel()])
+            closing = np.concatenate([closing.ravel(), limb_v.ravel()])
         return speed_scale(self.config, separation, closing)

@@ -75,7 +75,7 @@ import math
 import bisect
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -84,6 +84,7 @@ from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter, Obsta
 from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.joint_nominal import JointTargetTracker, JointTargetTrackerConfig
 from cbf_safety.core.obstacle_states import CONFLICT, UNCONFIRMED, ObstacleStates
+from cbf_safety.core.person_limbs import Limb, checked_limbs, limb_segments
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
 #: What a cycle decided, from best to worst (the order /diagnostics reports the worst in).
@@ -118,6 +119,11 @@ class SupervisorConfig:
         obstacle_rows: False: the obstacles are judged (age, confirmation, conflict) as
             always, but the QP gets no rows for them; another safety layer keeps the
             separation (the SSM baseline, :mod:`cbf_safety.core.separation_monitor`).
+        limbs: a person's limbs between keypoints (:class:`~cbf_safety.core.person_limbs.
+            Limb`, or (start joint, end joint, radius_m) tuples): every obstacle set the
+            filter gets carries their segments (:func:`~cbf_safety.core.person_limbs.
+            limb_segments` of the report's point names) for a
+            :class:`~cbf_safety.core.limb_barrier.LimbBarrier`; none by default.
     """
 
     delay_s: float = 0.1
@@ -129,8 +135,10 @@ class SupervisorConfig:
     robot_delay_s: float | None = None
     follow_tolerance_rad: float = 0.05
     obstacle_rows: bool = True
+    limbs: Sequence[Limb | tuple[int, int, float]] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, 'limbs', checked_limbs(self.limbs))
         fields_positive(self, ('obstacle_timeout_s', 'max_step_periods'))
         fields_nonnegative(self, ('delay_s', 'carry_limit_s', 'max_future_s',
                                   'reanchor_tolerance_rad', 'follow_tolerance_rad'))
@@ -219,6 +227,11 @@ class CycleSupervisor:
         self._carry = self._carrier(config)
         # The names of self.obstacles by status (unconfirmed, conflicting), for that object.
         self._classified: tuple[ObstacleStates | None, list[str], list[str]] = (None, [], [])
+        # The limbs' segments: of the names last seen, and of the report last used.
+        self._limb_names: list[str] | None = None
+        self._limb_segments: tuple[np.ndarray, np.ndarray] | None = None
+        self._limb_report: ObstacleStates | None = None
+        self._doubled: tuple[np.ndarray, np.ndarray] | None = None
 
     @staticmethod
     def _carrier(config: SupervisorConfig) -> DelayPredictor:
@@ -231,6 +244,7 @@ class CycleSupervisor:
         """Apply new timeouts (the state is kept)."""
         self.config = config
         self._carry = self._carrier(config)
+        self._limb_names = self._limb_segments = self._limb_report = self._doubled = None
         length = _history_length(self.filter, config)
         self._sent_t = deque(self._sent_t, maxlen=length)
         self._sent_q = deque(self._sent_q, maxlen=length)
@@ -488,25 +502,57 @@ class CycleSupervisor:
         The QP then keeps clear of two points per obstacle: held where it was last
         predicted, at rest, and moved on from there at its last velocity, which covers the
         obstacle that stopped and the one that kept going.
+
+        With ``limbs`` configured, the set carries the limbs' segments; for the two points
+        per obstacle, a limb between the held points and one between the moved-on points.
         """
         obstacles = self.obstacles
         assert obstacles is not None
+        segments, segment_radii = self._segments(obstacles)
         age = target - obstacles.stamp_s
         if age <= self.config.carry_limit_s:
             return ObstacleSet(*self._carry.predict_obstacle(
                 obstacles.stamp_s, obstacles.positions, obstacles.velocities,
-                obstacles.accelerations, target), obstacles.radii)
+                obstacles.accelerations, target), obstacles.radii, segments, segment_radii)
         held, velocity = obstacles.positions, obstacles.velocities
         rest = np.zeros_like(held)
         radii = obstacles.radii
+        if segments is not None:
+            if self._doubled is None:
+                doubled = (np.vstack([segments, segments + held.shape[0]]),
+                           np.concatenate([segment_radii, segment_radii]))
+                for array in doubled:
+                    array.setflags(write=False)
+                self._doubled = doubled
+            segments, segment_radii = self._doubled
         return ObstacleSet(np.vstack([held, held + velocity * age]),
                            np.vstack([rest, velocity]), np.vstack([rest, rest]),
-                           None if radii is None else np.concatenate([radii, radii]))
+                           None if radii is None else np.concatenate([radii, radii]),
+                           segments, segment_radii)
 
-    @staticmethod
-    def _points(obstacles: ObstacleStates) -> ObstacleSet:
+    def _segments(self, obstacles: ObstacleStates
+                  ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """Return the limbs' segments and radii of this report, or (None, None) for none.
+
+        Computed once per list of names (a body tracker reports the same names report after
+        report), looked up once per report: nothing per cycle.
+        """
+        if not self.config.limbs:
+            return None, None
+        if obstacles is not self._limb_report:
+            self._limb_report = obstacles
+            if obstacles.names != self._limb_names:
+                self._limb_names = list(obstacles.names)
+                segments, radii = limb_segments(obstacles.names, self.config.limbs)
+                self._limb_segments = (segments, radii) if segments.size else None
+                self._doubled = None
+        if self._limb_segments is None:
+            return None, None
+        return self._limb_segments
+
+    def _points(self, obstacles: ObstacleStates) -> ObstacleSet:
         return ObstacleSet(obstacles.positions, obstacles.velocities, obstacles.accelerations,
-                           obstacles.radii)
+                           obstacles.radii, *self._segments(obstacles))
 
 
 @dataclass

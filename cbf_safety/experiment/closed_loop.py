@@ -18,7 +18,7 @@ positions *as recorded* (linearly interpolated across occluded frames), not the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -27,12 +27,15 @@ from cbf_safety.core.capsule_barrier import Capsule, CapsuleBarrier, segment_poi
 from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.inverse_kinematics import solve_pose
+from cbf_safety.core.limb_barrier import LimbBarrier
 from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask, LineTaskConfig
 from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
                                              PERSON_KEYPOINT_RADII_M, POSE_ARRAY, TRANSFORM,
                                              InputMonitor)
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.obstacle_tracker import ObstacleTracker, ObstacleTrackerConfig
+from cbf_safety.core.person_limbs import (Limb, arm_limb_distances, checked_limbs,
+                                          limb_segments)
 from cbf_safety.core.robot_model import ControlPoint, RobotModel, bundled_urdf_path
 from cbf_safety.core.savitzky_golay import KinematicEstimate
 from cbf_safety.core.separation_monitor import SeparationMonitor, SeparationMonitorConfig
@@ -88,6 +91,12 @@ class ExperimentConfig:
             PoseArray and MarkerArray topic of the bag.
         input_radii: the obstacle points' radii by input kind (the tracker's
             ``input_radii``, ``pose_array_radii``, ``marker_array_radii``), m.
+        limbs: a person's limbs as capsules between keypoints
+            (:class:`~cbf_safety.core.person_limbs.Limb`, or (start joint, end joint,
+            radius_m)): the supervisor attaches their segments to the obstacles, the filter
+            gets a :class:`~cbf_safety.core.limb_barrier.LimbBarrier` (eq. (17) of every
+            sphere and link capsule against every limb), SSM measures to them too, and the
+            report's distances include them (on the recorded keypoints); none by default.
     """
 
     robot_description: str = ''
@@ -110,9 +119,11 @@ class ExperimentConfig:
     input_radii: dict[str, tuple[float, ...]] = field(default_factory=lambda: {
         TRANSFORM: (DEFAULT_RADII_M[TRANSFORM],), POSE_ARRAY: PERSON_KEYPOINT_RADII_M,
         MARKER_ARRAY: (DEFAULT_RADII_M[MARKER_ARRAY],)})
+    limbs: Sequence[Limb | tuple[int, int, float]] = ()
 
     def __post_init__(self) -> None:
         fields_nonnegative(self, ('delay_s', 'obstacle_timeout_s'))
+        object.__setattr__(self, 'limbs', checked_limbs(self.limbs))
         if self.method not in METHODS:
             raise ConfigError(f'method must be one of {", ".join(METHODS)}, '
                               f'got {self.method!r}')
@@ -140,16 +151,33 @@ class ExperimentConfig:
         return SupervisorConfig(delay_s=self.delay_s if self.use_predictor else 0.0,
                                 obstacle_timeout_s=self.obstacle_timeout_s,
                                 robot_delay_s=self.delay_s,
-                                obstacle_rows=self.method == 'cbf')
+                                obstacle_rows=self.method == 'cbf', limbs=self.limbs)
 
-    def barriers(self) -> tuple[CapsuleBarrier, ...]:
-        """Return the filter's extra barriers: the link capsules, if any."""
-        return (CapsuleBarrier(self.capsules),) if self.capsules else ()
+    def barriers(self) -> tuple[CapsuleBarrier | LimbBarrier, ...]:
+        """Return the filter's extra barriers: the link capsules and the limbs, if any."""
+        return filter_barriers(self.capsules, self.limbs)
 
     def robot(self) -> RobotModel:
         """Load the robot model with the control points and the task frame."""
         path = self.robot_description or bundled_urdf_path('fanuc_cr15ia_like')
         return RobotModel(path, self.control_points, self.task_frame)
+
+
+def filter_barriers(capsules: Sequence[Capsule], limbs: Sequence[Limb]
+                    ) -> tuple[CapsuleBarrier | LimbBarrier, ...]:
+    """Return the filter's extra barriers: the link capsules, and the limbs against them.
+
+    The :class:`LimbBarrier` (eq. (17) of every control-point sphere and every link capsule
+    against every limb) is sized for two sets of the limbs (one person, held and moved on,
+    :meth:`~cbf_safety.core.supervisor.CycleSupervisor.obstacles_at`). The offline loop and
+    the ``safety_filter`` node build the same barriers with this.
+    """
+    barriers: list[CapsuleBarrier | LimbBarrier] = []
+    if capsules:
+        barriers.append(CapsuleBarrier(tuple(capsules)))
+    if limbs:
+        barriers.append(LimbBarrier(tuple(capsules), max_limbs=2 * len(limbs)))
+    return tuple(barriers)
 
 
 @dataclass(frozen=True)
@@ -214,6 +242,10 @@ class ClosedLoopLog:
     speed_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (c,) SSM's s
     capsule_distance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (c, L) m
     capsule_names: list[str] = field(default_factory=list)
+    # (c, k + L) each sphere's then each capsule's surface distance to the nearest limb on
+    # the recorded keypoints, m; (c, 0) without limbs. limb_pairs: the (M, 2) point indices.
+    limb_distance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    limb_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
     # Several points: every report (t, tracker report, prediction to t + τ) given the filter.
     reports: list[tuple[float, ObstacleStates, ObstacleStates]] = field(default_factory=list)
 
@@ -370,7 +402,8 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
 
     next_message = 0
     published = -np.inf  # newest sample stamp the tracker has reported
-    ssm_points: tuple[np.ndarray, np.ndarray] | None = None  # SSM's persons (several points)
+    ssm_points: tuple[np.ndarray, ...] | None = None  # SSM's persons: points, radii, limbs
+    ssm_limbs: tuple = (None,)  # (names, segments, radii) of the last names seen
     for i, t in enumerate(times.tolist()):
         first = next_message
         nobody = False
@@ -407,6 +440,12 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                 estimate, nearest = _nearest_estimate(report, points_actual[i - 1] if i else
                                                       None)
                 ssm_points = (report.positions, np.maximum(report.radii, fcfg.obstacle_radius))
+                if config.limbs:  # the limbs of these names (the same, report after report)
+                    if ssm_limbs[0] != report.names:
+                        limbs, limb_radii = limb_segments(report.names, config.limbs)
+                        ssm_limbs = (list(report.names), limbs,
+                                     np.maximum(limb_radii, fcfg.obstacle_radius))
+                    ssm_points += ssm_limbs[1:]
 
         while restarts and restarts[0][0] <= t - t0:
             _, offset = restarts.pop(0)
@@ -503,6 +542,15 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
         nearest_point = np.minimum(nearest_point, capsule_pairs.min(axis=1))
     else:
         log.capsule_distance = np.zeros((c, 0))
+    segments, limb_radii = limb_segments(names, config.limbs)
+    if segments.size:  # the arm against the limbs on the recorded keypoints
+        limb_pairs = arm_limb_distances(
+            points_actual, point_radii, capsule_ends, capsule_radii, truth, segments,
+            np.maximum(limb_radii, fcfg.obstacle_radius))             # (c, k + L, M)
+        log.limb_distance = limb_pairs.min(axis=2)
+        log.limb_pairs = segments
+    else:
+        log.limb_distance = np.zeros((c, 0))
     if not single:  # the recorded point nearest to the arm, for the plots and markers
         closest = nearest_point.argmin(axis=1)
         log.obstacle_recorded[:] = truth[np.arange(c), closest]
@@ -518,11 +566,17 @@ def at_rest(log: ClosedLoopLog) -> np.ndarray:
 
 
 def clearance(log: ClosedLoopLog) -> np.ndarray:
-    """(c,) the arm's smallest surface distance to the obstacle: spheres and capsules, m."""
-    spheres = log.distance_actual.min(axis=1)
+    """(c,) the arm's smallest surface distance to the obstacle, m.
+
+    Spheres and link capsules against the obstacle points' spheres and, with limbs
+    configured, against the limbs' capsules (all on the recorded positions).
+    """
+    nearest = log.distance_actual.min(axis=1)
     if log.capsule_distance.size:
-        return np.minimum(spheres, log.capsule_distance.min(axis=1))
-    return spheres
+        nearest = np.minimum(nearest, log.capsule_distance.min(axis=1))
+    if log.limb_distance.size:
+        nearest = np.minimum(nearest, log.limb_distance.min(axis=1))
+    return nearest
 
 
 def collisions_at_rest(log: ClosedLoopLog) -> int:

@@ -25,6 +25,7 @@ from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
                                              PERSON_KEYPOINT_RADII_M, POSE_ARRAY, TRANSFORM,
                                              ObstacleInput, make_inputs)
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
+from cbf_safety.core.person_limbs import Limb
 from cbf_safety.core.robot_model import ControlPoint
 from cbf_safety.core.separation_monitor import SeparationMonitorConfig
 from cbf_safety.core.supervisor import SupervisorConfig
@@ -82,6 +83,10 @@ class ParameterSpec:
                 if not all(isinstance(v, str) for v in items):
                     return f'{self.name} must be a list of strings'
                 return None
+            if isinstance(sample, int) and not isinstance(sample, bool):
+                if not all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+                    return f'{self.name} must be a list of integers'
+                return self._check_numbers([float(v) for v in items])
             if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
                 return f'{self.name} must be a list of numbers'
             return self._check_numbers([float(v) for v in items])
@@ -119,6 +124,11 @@ speed of ISO 13855) covers 1.6 m/s × (0.5 + 0.25) s = 1.2 m unseen at this boun
 clearance the barrier keeps at any speed of the experiment (the default 0.25 s: 0.8 m). The
 delay predictor extrapolates an obstacle at most max(0.5, τ + 0.25) s ahead, so a longer
 timeout would also outlive the prediction it guards."""
+
+NO_LIMB = -1
+"""``limb_starts``/``limb_ends`` of ``[-1]``: no limbs (ROS cannot declare an empty array
+without a type, so the default is this one-element list; ``capsule_starts`` uses
+``['']`` alike)."""
 
 _CP_NAMES = [name for name, _ in DEFAULT_CONTROL_POINTS]
 _CP_RADII = [radius for _, radius in DEFAULT_CONTROL_POINTS]
@@ -200,6 +210,16 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('capsule_radii', [c[2] for c in DEFAULT_CAPSULES],
                       'radius of each capsule around its segment [m]', 0.0, 2.0,
                       read_only=True),
+        ParameterSpec('limb_starts', [NO_LIMB],
+                      "a person's limbs as capsules: the keypoint (joint) index at one end of "
+                      'each (pose index, or marker id % 100); [-1] = no limbs',
+                      NO_LIMB, 99, read_only=True),
+        ParameterSpec('limb_ends', [NO_LIMB],
+                      'the keypoint (joint) index at the other end of each limb', NO_LIMB, 99,
+                      read_only=True),
+        ParameterSpec('limb_radii', [0.0],
+                      'radius of each limb around its segment, floored at obstacle_radius '
+                      '(ignored without limbs) [m]', 0.0, 2.0, read_only=True),
         ParameterSpec('obstacle_radius', _FILTER.obstacle_radius,
                       'radius of the obstacle sphere [m]', 0.0, 2.0),
         ParameterSpec('safety_margin', _FILTER.safety_margin,
@@ -323,6 +343,8 @@ def interface_rows() -> list[str]:
     def kind(spec: ParameterSpec) -> str:
         if isinstance(spec.default, list):
             sample = spec.default[0] if spec.default else 0.0
+            if isinstance(sample, int) and not isinstance(sample, bool):
+                return 'integer[]'
             return 'string[]' if isinstance(sample, str) else 'double[]'
         return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[
             type(spec.default)]
@@ -454,7 +476,7 @@ def supervisor_config(values: dict[str, Any]) -> SupervisorConfig:
     """Build the per-cycle supervisor's configuration from ``safety_filter``'s values."""
     return SupervisorConfig(delay_s=float(values['delay']),
                             obstacle_timeout_s=float(values['obstacle_timeout']),
-                            obstacle_rows=method(values) == 'cbf')
+                            obstacle_rows=method(values) == 'cbf', limbs=limbs(values))
 
 
 def method(values: dict[str, Any]) -> str:
@@ -542,6 +564,29 @@ def capsules(values: dict[str, Any]) -> tuple[Capsule, ...]:
     return tuple(Capsule(f'{a}-{b}', a, b, float(r)) for a, b, r in zip(starts, ends, radii))
 
 
+def limbs(values: dict[str, Any]) -> tuple[Limb, ...]:
+    """Return the limbs of ``safety_filter``'s ``limb_*`` parameters (none for ``[-1]``).
+
+    ``limb_starts`` and ``limb_ends`` of ``[-1]`` (:data:`NO_LIMB`) mean no limbs (then
+    ``limb_radii`` is ignored); otherwise limb i is (``limb_starts[i]``, ``limb_ends[i]``,
+    ``limb_radii[i]``), e.g. ``[2, 3, 1, 1]``, ``[4, 5, 2, 3]``, ``[0.06, 0.06, 0.07,
+    0.07]`` for the forearms and upper arms of the bundled person keypoints
+    (:data:`~cbf_safety.core.person_limbs.PERSON_LIMBS`).
+
+    Raises:
+        ConfigError: the three lists differ in length, or a limb is not valid (an index
+            outside 0-99, both ends alike).
+    """
+    starts, ends = list(values['limb_starts']), list(values['limb_ends'])
+    if starts == [NO_LIMB] and ends == [NO_LIMB]:
+        return ()
+    radii = list(values['limb_radii'])
+    if not (len(starts) == len(ends) == len(radii)):
+        raise ConfigError(f'limb_starts ({len(starts)}), limb_ends ({len(ends)}) and '
+                          f'limb_radii ({len(radii)}) must have the same length')
+    return tuple(Limb(int(a), int(b), float(r)) for a, b, r in zip(starts, ends, radii))
+
+
 def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = None,
                       delay_s: float | None = None, use_predictor: bool = True
                       ) -> ExperimentConfig:
@@ -557,6 +602,7 @@ def experiment_config(values: dict[str, dict[str, Any]], gamma: float | None = N
         robot_description=str(sf['robot_description']),
         control_points=control_points(sf),
         capsules=capsules(sf),
+        limbs=limbs(sf),
         task_frame=str(sf['task_frame']),
         filter=config,
         task=line_task_config(task),

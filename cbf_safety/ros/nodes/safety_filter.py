@@ -67,14 +67,15 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
-from cbf_safety.core.capsule_barrier import CapsuleBarrier
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.errors import one_line
 from cbf_safety.core.obstacle_states import ObstacleStates
+from cbf_safety.core.person_limbs import limb_segments
 from cbf_safety.core.separation_monitor import SeparationMonitor
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
+from cbf_safety.experiment.closed_loop import filter_barriers
 from cbf_safety.experiment.parameters import (capsules, filter_config, joint_target_config,
-                                              method, nominal_input, separation_config,
+                                              limbs, method, nominal_input, separation_config,
                                               supervisor_config)
 from cbf_safety.ros import interface
 from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
@@ -159,9 +160,10 @@ class SafetyFilterNode(CbfNode):
         self.joint_names = list(self.robot.joint_names)
         self.point_names = [p.name for p in self.robot.control_points]
         links = capsules(values)
+        self.limbs = limbs(values)
         self.filter = ArmSafetyFilter(self.robot, filter_config(values),
                                       np.zeros(self.robot.n),
-                                      barriers=(CapsuleBarrier(links),) if links else ())
+                                      barriers=filter_barriers(links, self.limbs))
         problem = self._beyond_urdf(self.filter.max_velocity)
         if problem:
             raise ConfigError(problem)
@@ -174,6 +176,9 @@ class SafetyFilterNode(CbfNode):
                 [[index[c.start], index[c.end]] for c in links], [c.radius_m for c in links])
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
         self._persons: ObstacleStates | None = None  # the tracker's newest report (SSM)
+        # SSM's limbs: the names they were computed for, segments, radii (m).
+        self._person_limbs: tuple[list[str] | None, np.ndarray, np.ndarray] = (
+            None, np.zeros((0, 2), dtype=int), np.zeros(0))
         self.speed_scale = 0.0
         self._journal_file = None
         journal = None
@@ -245,7 +250,9 @@ class SafetyFilterNode(CbfNode):
         self.get_logger().info(
             f'filtering at {1.0 / self.period:g} Hz with {self.filter.qp.solver}, {layer}, '
             f'control points {", ".join(self.point_names)}'
-            + (f', capsules {", ".join(c.name for c in links)}' if links else ''))
+            + (f', capsules {", ".join(c.name for c in links)}' if links else '')
+            + (', limbs ' + ', '.join(f'{limb.start}-{limb.end}' for limb in self.limbs)
+               if self.limbs else ''))
 
     def _write_journal(self, record: dict[str, Any]) -> None:
         """Write one input or cycle, with the node-clock time it arrived (``received``, s)."""
@@ -427,8 +434,15 @@ class SafetyFilterNode(CbfNode):
         radii = (np.full(len(persons.names), self.filter.config.obstacle_radius)
                  if persons.radii is None
                  else np.maximum(persons.radii, self.filter.config.obstacle_radius))
+        segments = segment_radii = None
+        if self.limbs:
+            names, segments, segment_radii = self._person_limbs
+            if names != persons.names:  # once per list of names, not per cycle
+                segments, segment_radii = limb_segments(persons.names, self.limbs)
+                self._person_limbs = (list(persons.names), segments, segment_radii)
+            segment_radii = np.maximum(segment_radii, self.filter.config.obstacle_radius)
         return self.monitor.scale(snap.positions, snap.point_velocities(), persons.positions,
-                                  radii)
+                                  radii, segments, segment_radii)
 
     def _cycle(self) -> None:
         now = now_s(self)
