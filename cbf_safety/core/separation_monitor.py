@@ -21,6 +21,10 @@ A = S_h + C + Z_d + Z_r and B = T_r + T_s / 2, hence per pair
 ``s = clip((S − A) / (B v_r), 0, 1)`` and the smallest over the pairs; S < A is a
 protective stop (s = 0) whatever the robot's speed, a pair moving apart (v_r ≤ 0) with
 S ≥ A does not limit it.
+
+A person's limbs (capsules between two keypoints, :mod:`cbf_safety.core.person_limbs`) are
+pairs too: each arm element (sphere, link capsule) with its nearest point on each limb
+(:func:`limb_separations`), so SSM measures to the same body the CBF filter keeps clear of.
 """
 
 from __future__ import annotations

@@ -132,6 +132,7 @@ def test_every_node_declares_its_parameters_and_stops_cleanly_on_sigint(ros, tmp
     ('safety_filter', 'gamma:=0.0', 'gamma must be > 0'),
     ('safety_filter', 'controller_joints:=[joint_1, joint_2, joint_3, joint_4, joint_5, J6]',
      'unknown: J6'),
+    ('safety_filter', 'limb_starts:=[2, 3]', 'limb_starts (2), limb_ends (1)'),
     ('robot_driver_sim', 'robot_description:=/nonexistent/arm.urdf', '/nonexistent/arm.urdf'),
 ])
 def test_a_bad_parameter_at_start_exits_2_with_one_line(ros, node, override, named):
@@ -143,6 +144,23 @@ def test_a_bad_parameter_at_start_exits_2_with_one_line(ros, node, override, nam
     assert 'Traceback' not in log
     fatal = [line for line in log.splitlines() if 'FATAL' in line]
     assert len(fatal) == 1 and named in fatal[0], log
+
+
+def test_the_safety_filter_starts_with_a_persons_limbs(ros):
+    """limb_starts/limb_ends/limb_radii at start: declared as given, logged, exit 0."""
+    processes, probe = ros
+    limbs = {'limb_starts': [2, 3, 1, 1], 'limb_ends': [4, 5, 2, 3],
+             'limb_radii': [0.06, 0.06, 0.07, 0.07]}
+    processes.start('safety_filter', *(f'{name}:={value}' for name, value in limbs.items()))
+    client = probe.parameters('safety_filter', timeout=30.0)
+    values = probe.result(client.get_parameters(list(limbs))).values
+    assert {name: _plain(parameter_value_to_python(v)) for name, v in zip(limbs, values)} \
+        == limbs
+    described = probe.result(client.describe_parameters(['limb_starts']))
+    assert described.descriptors[0].type == ParameterType.PARAMETER_INTEGER_ARRAY
+    assert probe.spin_until(lambda: 'limbs 2-4, 3-5, 1-2, 1-3' in
+                            processes.log('safety_filter'), 10.0), processes.log('safety_filter')
+    assert processes.stop_all() == {'safety_filter': 0}
 
 
 # ----------------------------------------------------------------------- the pipeline
