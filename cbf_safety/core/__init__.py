@@ -68,10 +68,15 @@ _EXPORTS: dict[str, str] = {
     'FLANGE_DOWN': 'nominal_task',
     'solve_pose': 'inverse_kinematics',
     # the ISO/TS 15066 baseline: speed and separation monitoring
+    'SeparationMonitor': 'separation_monitor',
     'SeparationMonitorConfig': 'separation_monitor',
     'protective_separation': 'separation_monitor',
     'pair_separations': 'separation_monitor',
     'speed_scale': 'separation_monitor',
+    # a person's limbs (capsules between keypoints)
+    'Limb': 'person_limbs',
+    'PERSON_LIMBS': 'person_limbs',
+    'limb_segments': 'person_limbs',
     # simulated robots
     'DelayLineRobot': 'simulated_robot',
     'DynamicRobot': 'simulated_robot',
@@ -94,8 +99,9 @@ __all__ = ['RobotModel', 'ControlPoint', 'KinematicsSnapshot', 'bundled_urdf_pat
            'Decision', 'ObstacleTracker', 'ObstacleTrackerConfig', 'ObstacleStates',
            'DelayPredictor', 'DelayPredictorConfig', 'SavitzkyGolayDifferentiator',
            'KinematicEstimate', 'LineTask', 'LineTaskConfig', 'FLANGE_DOWN', 'solve_pose',
-           'SeparationMonitorConfig', 'protective_separation', 'pair_separations',
-           'speed_scale', 'DelayLineRobot', 'DynamicRobot', 'CbfSafetyError', 'ConfigError',
+           'SeparationMonitor', 'SeparationMonitorConfig', 'protective_separation',
+           'pair_separations', 'speed_scale', 'Limb', 'PERSON_LIMBS', 'limb_segments',
+           'DelayLineRobot', 'DynamicRobot', 'CbfSafetyError', 'ConfigError',
            'BadInputError', 'ModelLoadError']
 
 
@@ -137,7 +143,9 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time the names load lazi
     from cbf_safety.core.safety_filter import (FilterResult, FilterStatus, SafetyFilterQP,
                                                SafetyFilterSettings)
     from cbf_safety.core.savitzky_golay import KinematicEstimate, SavitzkyGolayDifferentiator
-    from cbf_safety.core.separation_monitor import (SeparationMonitorConfig, pair_separations,
-                                                    protective_separation, speed_scale)
+    from cbf_safety.core.person_limbs import PERSON_LIMBS, Limb, limb_segments
+    from cbf_safety.core.separation_monitor import (SeparationMonitor, SeparationMonitorConfig,
+                                                    pair_separations, protective_separation,
+                                                    speed_scale)
     from cbf_safety.core.simulated_robot import DelayLineRobot, DynamicRobot
     from cbf_safety.core.supervisor import CycleSupervisor, Decision, SupervisorConfig

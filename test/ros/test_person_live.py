@@ -123,7 +123,9 @@ def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_n
     processes, probe = ros
     scales = probe.record('/safety_filter/speed_scale', Float64, DEEP)
     run, poses, _ = _run_person(processes, probe, tmp_path, ('method:=ssm',))
+    probe.spin_for(0.5)  # the bag is over: the tracker falls silent, the estimate ages
     assert 'SSM (ISO/TS 15066' in processes.log('safety_filter')
+    assert scales[-1][1].data == 0.0, 'an old estimate must be a protective stop, not s = 1'
     start = min(stamp_s(m) for _, m in poses)
     # The scale's receive times on the bag's clock (poses are stamped as they are played).
     offset = np.median([stamp_s(m) - t for t, m in poses]) - start

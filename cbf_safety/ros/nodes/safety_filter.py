@@ -175,6 +175,7 @@ class SafetyFilterNode(CbfNode):
                 separation_config(values), [p.radius for p in self.robot.control_points],
                 [[index[c.start], index[c.end]] for c in links], [c.radius_m for c in links])
         self._measured: tuple[np.ndarray, np.ndarray] | None = None
+        self._measured_stamp_s = -math.inf
         self._persons: ObstacleStates | None = None  # the tracker's newest report (SSM)
         # SSM's limbs: the names they were computed for, segments, radii (m).
         self._person_limbs: tuple[list[str] | None, np.ndarray, np.ndarray] = (
@@ -312,6 +313,7 @@ class SafetyFilterNode(CbfNode):
         if joints is not None:
             self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
             self._measured = joints
+            self._measured_stamp_s = stamp_to_s(msg.header.stamp)
 
     def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -420,14 +422,20 @@ class SafetyFilterNode(CbfNode):
     def _separation_scale(self, now: float) -> float:
         """Return SSM's speed scale s at ``now``.
 
-        0 without a measured robot or a fresh estimate (older than ``obstacle_timeout``), 1
-        with nobody in view.
+        0 (a protective stop) without a measured robot and a person estimate that are both
+        fresh: older than ``obstacle_timeout``, or stamped in the future by more than the
+        supervisor's ``max_future_s`` (a clock that runs ahead must not keep old data
+        fresh); 1 with nobody in view.
         """
         assert self.monitor is not None
         persons, measured = self._persons, self._measured
-        if (persons is None or measured is None
-                or now - persons.stamp_s > self.supervisor.config.obstacle_timeout_s):
+        if persons is None or measured is None:
             return 0.0
+        config = self.supervisor.config
+        for stamp in (persons.stamp_s, self._measured_stamp_s):
+            age = now - stamp
+            if not -config.max_future_s <= age <= config.obstacle_timeout_s:
+                return 0.0
         if not persons.names:
             return 1.0
         snap = self.robot.snapshot(*measured)
