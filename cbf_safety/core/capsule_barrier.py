@@ -535,8 +535,46 @@ class _Bound:
     margin_m: float
 
 
+class BoundToFilter:
+    """What a barrier bound to a filter config (``bind``) reports of it: a mixin.
+
+    The class sets ``_bound`` (None until bound; then an object with ``a_max``,
+    ``margin_m`` and ``obstacle_radius_m``), ``name`` and ``KIND`` (its label in messages).
+    """
+
+    KIND = 'barrier'
+    _bound: Any
+    name: str
+
+    @property
+    def bound(self) -> bool:
+        """Tell whether :meth:`bind` has made this barrier ready for :meth:`rows`."""
+        return self._bound is not None
+
+    @property
+    def a_max(self) -> float | None:
+        """The braking deceleration of eq. (17) taken from the filter config, m/s²."""
+        return None if self._bound is None else self._bound.a_max
+
+    @property
+    def margin_m(self) -> float | None:
+        """The filter's safety margin included in d, m (None before :meth:`bind`)."""
+        return None if self._bound is None else self._bound.margin_m
+
+    @property
+    def obstacle_radius_m(self) -> float | None:
+        """The filter's obstacle radius, the floor of every obstacle radius, m."""
+        return None if self._bound is None else self._bound.obstacle_radius_m
+
+    def _state(self) -> Any:
+        if self._bound is None:
+            raise ConfigError(f'{self.KIND} {self.name!r} is not bound to a robot: pass it '
+                              f'to an ArmSafetyFilter, or use bind(robot, config)')
+        return self._bound
+
+
 @dataclass(frozen=True, eq=False)
-class CapsuleBarrier:
+class CapsuleBarrier(BoundToFilter):
     """Eq. (17) of every link capsule against every tracked obstacle point.
 
     Follows :class:`~cbf_safety.core.arm_barriers.ArmBarrier`: pass it to
@@ -564,6 +602,8 @@ class CapsuleBarrier:
             point, radius_m); stored as Capsules.
         name: label of the barrier (its key in ``ArmCommand.cell_barrier``).
     """
+
+    KIND = 'capsule barrier'
 
     capsules: Sequence[Capsule | tuple[str, str, str, float]]
     name: str = 'capsules'
@@ -597,32 +637,6 @@ class CapsuleBarrier:
         copy = replace(self)
         object.__setattr__(copy, '_bound', bound)
         return copy
-
-    @property
-    def bound(self) -> bool:
-        """Tell whether :meth:`bind` has made this barrier ready for :meth:`rows`."""
-        return self._bound is not None
-
-    @property
-    def a_max(self) -> float | None:
-        """The braking deceleration of eq. (17) taken from the filter config, m/s²."""
-        return None if self._bound is None else self._bound.a_max
-
-    @property
-    def margin_m(self) -> float | None:
-        """The filter's safety margin included in d, m (None before :meth:`bind`)."""
-        return None if self._bound is None else self._bound.margin_m
-
-    @property
-    def obstacle_radius_m(self) -> float | None:
-        """The filter's obstacle radius, the floor of every point's, m."""
-        return None if self._bound is None else self._bound.obstacle_radius_m
-
-    def _state(self) -> _Bound:
-        if self._bound is None:
-            raise ConfigError(f'capsule barrier {self.name!r} is not bound to a robot: pass it '
-                              f'to an ArmSafetyFilter, or use bind(robot, config)')
-        return self._bound
 
     def max_rows(self, obstacle_count: int) -> int:
         """Return L·N: one row per capsule and obstacle point."""

@@ -63,9 +63,9 @@ import numpy as np
 
 from cbf_safety.core.arm_barriers import distance_velocity_rows
 from cbf_safety.core.barriers import BarrierRows
-from cbf_safety.core.capsule_barrier import (Capsule, capsule_ends, checked_capsules,
-                                             fixed_order_gain, segment_point_rates,
-                                             segment_segment_rates)
+from cbf_safety.core.capsule_barrier import (BoundToFilter, Capsule, capsule_ends,
+                                             checked_capsules, fixed_order_gain,
+                                             segment_point_rates, segment_segment_rates)
 from cbf_safety.core.errors import BadInputError, ConfigError
 
 if TYPE_CHECKING:  # annotations only: arm_safety_filter imports arm_barriers, as this does
@@ -96,7 +96,7 @@ class _Bound:
 
 
 @dataclass(frozen=True, eq=False)
-class LimbBarrier:
+class LimbBarrier(BoundToFilter):
     """Eq. (17) of every robot element against every limb (a segment between two points).
 
     Follows :class:`~cbf_safety.core.arm_barriers.ArmBarrier`: pass it to
@@ -122,6 +122,8 @@ class LimbBarrier:
             all its rows; the filter's QP then grows, once.
         name: label of the barrier (its key in ``ArmCommand.cell_barrier``).
     """
+
+    KIND = 'limb barrier'
 
     capsules: Sequence[Capsule | tuple[str, str, str, float]] = ()
     max_limbs: int = 4
@@ -170,35 +172,9 @@ class LimbBarrier:
         return copy
 
     @property
-    def bound(self) -> bool:
-        """Tell whether :meth:`bind` has made this barrier ready for :meth:`rows`."""
-        return self._bound is not None
-
-    @property
-    def a_max(self) -> float | None:
-        """The braking deceleration of eq. (17) taken from the filter config, m/s²."""
-        return None if self._bound is None else self._bound.a_max
-
-    @property
-    def margin_m(self) -> float | None:
-        """The filter's safety margin included in d, m (None before :meth:`bind`)."""
-        return None if self._bound is None else self._bound.margin_m
-
-    @property
-    def obstacle_radius_m(self) -> float | None:
-        """The filter's obstacle radius, the floor of every limb's, m."""
-        return None if self._bound is None else self._bound.obstacle_radius_m
-
-    @property
     def element_count(self) -> int | None:
         """E, the robot's elements: k control-point spheres + L capsules (None unbound)."""
         return None if self._bound is None else self._bound.elements
-
-    def _state(self) -> _Bound:
-        if self._bound is None:
-            raise ConfigError(f'limb barrier {self.name!r} is not bound to a robot: pass it '
-                              f'to an ArmSafetyFilter, or use bind(robot, config)')
-        return self._bound
 
     def max_rows(self, obstacle_count: int) -> int:
         """Return E·max_limbs, or 0 without obstacle points (no point, no limb).
