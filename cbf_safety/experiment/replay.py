@@ -9,6 +9,7 @@ message types, readable by ``ros2 bag``, the ``mcap`` tools and Foxglove — and
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -22,6 +23,7 @@ from cbf_safety.experiment.bag_io import (ObstacleRecording, ResultBagWriter, co
 from cbf_safety.experiment.closed_loop import (ClosedLoopLog, ExperimentConfig,
                                                collisions_at_rest, run_closed_loop_samples,
                                                summarize)
+from cbf_safety.experiment.marker_geometry import barrier_rgba, z_to
 from cbf_safety.experiment.obstacle_samples import ObstacleSamples
 from cbf_safety.experiment.parameters import (default_parameters, experiment_config,
                                               load_parameter_file)
@@ -126,6 +128,23 @@ def _states(writer: ResultBagWriter, states: ObstacleStates) -> Any:
                  'time_from_start': {'sec': sec, 'nanosec': nanosec}}])
 
 
+def _capsule(writer: ResultBagWriter, t: float, ns: str, index: int, a: np.ndarray,
+             b: np.ndarray, radius_m: float, rgba: tuple[float, float, float, float]
+             ) -> list[dict[str, Any]]:
+    """A capsule as the node draws it (:func:`cbf_safety.ros.markers.capsule_markers`)."""
+    ends = [_sphere(writer, t, ns, 3 * index + k, p, 2 * radius_m, rgba)
+            for k, p in ((1, a), (2, b))]
+    span = b - a
+    length = float(np.sqrt(span @ span))
+    if length < 1e-6:
+        return ends
+    x, y, z, w = z_to(span)
+    cylinder = _sphere(writer, t, ns, 3 * index, 0.5 * (a + b), 2 * radius_m, rgba)
+    cylinder.update(type=3, scale={'x': 2 * radius_m, 'y': 2 * radius_m, 'z': length})
+    cylinder['pose']['orientation'] = {'x': x, 'y': y, 'z': z, 'w': w}
+    return [cylinder, *ends]
+
+
 def _sphere(writer: ResultBagWriter, t: float, ns: str, marker_id: int, p: np.ndarray,
             diameter: float, rgba: tuple[float, float, float, float]) -> dict[str, Any]:
     return {'header': _header(writer, t), 'ns': ns, 'id': marker_id, 'type': 2, 'action': 0,
@@ -133,14 +152,6 @@ def _sphere(writer: ResultBagWriter, t: float, ns: str, marker_id: int, p: np.nd
                      'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}},
             'scale': {'x': diameter, 'y': diameter, 'z': diameter},
             'color': dict(zip('rgba', rgba)), 'frame_locked': False}
-
-
-def barrier_colour(h: float) -> tuple[float, float, float, float]:
-    """Green when h is large, through yellow, to red at h ≤ 0 (for the markers)."""
-    if not np.isfinite(h):
-        return (0.5, 0.5, 0.5, 0.6)
-    x = float(np.clip(h / 0.2, 0.0, 1.0))
-    return (1.0 - x, x, 0.0, 0.6)
 
 
 def write_result_bag(folder: Path, log: ClosedLoopLog, recording: ObstacleRecording | Path,
@@ -237,8 +248,15 @@ def _markers(writer: ResultBagWriter, t: float, log: ClosedLoopLog, i: int, robo
              radii: np.ndarray, config: ExperimentConfig) -> Any:
     snap = robot.snapshot(log.q_actual[i], log.v_actual[i])
     markers = [_sphere(writer, t, 'control_points', j, snap.positions[j], 2 * radii[j],
-                       barrier_colour(float(log.barrier[i, j])))
+                       barrier_rgba(float(log.barrier[i, j])))
                for j in range(len(radii))]
+    # The link capsules, coloured by their surface distance to the obstacle (no h logged).
+    index = {p.name: j for j, p in enumerate(robot.control_points)}
+    for c, capsule in enumerate(config.capsules):
+        a, b = snap.positions[index[capsule.start]], snap.positions[index[capsule.end]]
+        rgba = barrier_rgba(float(log.capsule_distance[i, c]) if log.capsule_distance.size
+                            else math.inf, 0.4)
+        markers.extend(_capsule(writer, t, 'link_capsules', c, a, b, capsule.radius_m, rgba))
     obstacle_d = 2 * config.filter.obstacle_radius
     if np.all(np.isfinite(log.obstacle_recorded[i])):
         markers.append(_sphere(writer, t, 'obstacle', 0, log.obstacle_recorded[i], obstacle_d,

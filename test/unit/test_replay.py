@@ -71,6 +71,12 @@ def test_result_bag_reads_back_with_declared_types_and_counts(replayed: Path,
         message = reader.deserialize(raw, barrier.msgtype)
         assert message.layout.dim[0].label.split(',') == [
             'upper_arm_mid', 'elbow', 'forearm_mid', 'wrist', 'flange']
+        markers = next(c for c in reader.connections if c.topic == '/safety_filter/markers')
+        _, _, raw = next(reader.messages(connections=[markers]))
+        drawn = reader.deserialize(raw, markers.msgtype).markers
+        capsules = [m for m in drawn if m.ns == 'link_capsules']
+        assert [m.type for m in capsules] == [3, 2, 2] * 4  # a cylinder and two ends, each
+        assert {m.ns for m in drawn} >= {'control_points', 'obstacle', 'link_capsules'}
         states = next(c for c in reader.connections if c.topic == '/joint_states')
         _, _, raw = next(reader.messages(connections=[states]))
         assert list(reader.deserialize(raw, states.msgtype).name) == [

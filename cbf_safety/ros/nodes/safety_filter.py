@@ -23,9 +23,10 @@ optimal), WARN (relaxed QP, stale data, an unconfirmed obstacle, waiting for dat
 ``fallback`` (the worst status), ``<status>_cycles``, ``rate_hz`` and ``late_cycles``
 (cycles more than 1.5 periods after the previous one), both on the node clock,
 ``step_time_us`` (largest whole filter step), ``reanchored``, ``command_publishers`` and
-``qp_solver`` (the solver that runs). ``/safety_filter/markers`` (10 Hz) shows the
-control-point spheres coloured by h, the obstacle now and the predicted obstacle the filter
-used.
+``qp_solver`` (the solver that runs). ``/safety_filter/markers`` (10 Hz,
+:mod:`cbf_safety.ros.markers`) shows the control-point spheres and the link capsules
+coloured by h, the obstacle points now and as predicted for the filter, and the person's
+limbs it kept clear of.
 
 With ``input_log`` set, every input and cycle call the supervisor sees is written to that
 file as JSON lines (:func:`cbf_safety.core.supervisor.replay_journal` reproduces the run's
@@ -64,7 +65,7 @@ from rclpy.duration import Duration
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import ColorRGBA, Float64, Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
@@ -80,7 +81,8 @@ from cbf_safety.experiment.parameters import (capsules, filter_config, joint_tar
 from cbf_safety.ros import interface
 from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, joint_state_msg,
                                         now_s, obstacle_states, s_to_stamp, stamp_to_s)
-from cbf_safety.ros.interface import STATE_QOS, WORLD_FRAME
+from cbf_safety.ros.interface import STATE_QOS
+from cbf_safety.ros.markers import barrier_color, capsule_markers, sphere_marker
 from cbf_safety.ros.node_parameters import NodeParameters
 from cbf_safety.ros.robot_description import load_robot
 from cbf_safety.ros.spinning import CbfNode, spin_node
@@ -115,9 +117,6 @@ def made_from(prediction: MotionKey, estimate: MotionKey) -> bool:
     return ((acceleration == estimate[1] and any(acceleration))
             or velocity == estimate[0])
 
-
-H_GREEN_M = 0.3
-"""Control points are drawn green at h >= this (m), red at h <= 0, in between blended."""
 
 PUBLISHER_CHECK_PERIOD_S = 0.1
 """How often the publishers on /joint_command are counted, s."""
@@ -159,7 +158,7 @@ class SafetyFilterNode(CbfNode):
                                 values['control_point_radii'], values['task_frame'])
         self.joint_names = list(self.robot.joint_names)
         self.point_names = [p.name for p in self.robot.control_points]
-        links = capsules(values)
+        links = self.links = capsules(values)
         self.limbs = limbs(values)
         self.filter = ArmSafetyFilter(self.robot, filter_config(values),
                                       np.zeros(self.robot.n),
@@ -198,6 +197,7 @@ class SafetyFilterNode(CbfNode):
         self.used_obstacles: np.ndarray = np.zeros((0, 3))
         self.used_velocities: np.ndarray = np.zeros((0, 3))
         self.used_radii: np.ndarray | None = None
+        self.used_limbs: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         self.cycles = 0
         self._last_cycle: float | None = None
         self._report = DecisionSummary()
@@ -480,6 +480,7 @@ class SafetyFilterNode(CbfNode):
         used = decision.obstacles
         self.used_obstacles, self.used_velocities = used.positions, used.velocities
         self.used_radii = used.radii
+        self.used_limbs = (used.segments, used.segment_radii)
         self.last_command = command
         command_msg = joint_state_msg(now, self.joint_names, command.q, command.v)
         self.command_pub.publish(command_msg)
@@ -547,46 +548,47 @@ class SafetyFilterNode(CbfNode):
             self.markers_pub.publish(self._markers(now, command))
 
     def _markers(self, now: float, command: ArmCommand) -> MarkerArray:
+        """The control points and link capsules coloured by h, the obstacle points (now and
+        as predicted for the filter) and the person's limbs the filter used."""
         plan = self.supervisor.plan
         assert plan is not None
         stamp = s_to_stamp(now)
         lifetime = Duration(seconds=3.0 / REPORT_RATE_HZ).to_msg()
         snap = self.robot.snapshot(plan.q, plan.v)
         markers = MarkerArray()
-
-        def sphere(ns: str, index: int, centre: np.ndarray, radius: float,
-                   color: ColorRGBA) -> Marker:
-            marker = Marker()
-            marker.header.frame_id = WORLD_FRAME
-            marker.header.stamp = stamp
-            marker.ns, marker.id = ns, index
-            marker.type, marker.action = Marker.SPHERE, Marker.ADD
-            marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = (
-                float(centre[0]), float(centre[1]), float(centre[2]))
-            marker.pose.orientation.w = 1.0
-            marker.scale.x = marker.scale.y = marker.scale.z = 2.0 * float(radius)
-            marker.color = color
-            marker.lifetime = lifetime
-            return marker
-
+        out = markers.markers
         for i, point in enumerate(self.robot.control_points):
-            h = float(command.barrier[i])
-            if math.isfinite(h):
-                green = float(np.clip(h / H_GREEN_M, 0.0, 1.0))
-                color = ColorRGBA(r=1.0 - green, g=green, b=0.0, a=0.6)
-            else:
-                color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)  # no obstacle in use
-            markers.markers.append(sphere('control_points', i, snap.positions[i],
-                                          point.radius, color))
+            out.append(sphere_marker('control_points', i, snap.positions[i], point.radius,
+                                     barrier_color(float(command.barrier[i])), stamp,
+                                     lifetime))
+        if self.links:
+            index = {name: j for j, name in enumerate(self.point_names)}
+            h = command.cell_barrier.get('capsules', np.zeros(0))
+            count = len(self.links)
+            per_capsule = (h.reshape(-1, count).min(axis=0) if h.size
+                           else np.full(count, np.inf))
+            for c, capsule in enumerate(self.links):
+                out.extend(capsule_markers(
+                    'link_capsules', c, snap.positions[index[capsule.start]],
+                    snap.positions[index[capsule.end]], capsule.radius_m,
+                    barrier_color(float(per_capsule[c]), 0.4), stamp, lifetime))
         floor = self.filter.config.obstacle_radius
         radii = self.used_radii if self.used_radii is not None else np.zeros(
             len(self.used_obstacles))
         for j, (p, v, own) in enumerate(zip(self.used_obstacles, self.used_velocities, radii)):
             radius = max(float(own), floor)  # as the filter keeps clear of it
-            markers.markers.append(sphere('predicted_obstacle', j, p, radius,
-                                          ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.4)))
-            markers.markers.append(sphere('obstacle', j, p - v * self.delay, radius,
-                                          ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.8)))
+            out.append(sphere_marker('predicted_obstacle', j, p, radius,
+                                     ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.4), stamp, lifetime))
+            out.append(sphere_marker('obstacle', j, p - v * self.delay, radius,
+                                     ColorRGBA(r=0.1, g=0.4, b=1.0, a=0.8), stamp, lifetime))
+        segments, segment_radii = self.used_limbs
+        if segments is not None and len(segments):
+            limb_radii = (np.full(len(segments), floor) if segment_radii is None
+                          else np.maximum(segment_radii, floor))
+            for m, ((i, j), radius) in enumerate(zip(segments, limb_radii)):
+                out.extend(capsule_markers(
+                    'predicted_limbs', m, self.used_obstacles[i], self.used_obstacles[j],
+                    float(radius), ColorRGBA(r=1.0, g=0.5, b=0.0, a=0.3), stamp, lifetime))
         return markers
 
 
