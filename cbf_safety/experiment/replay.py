@@ -131,7 +131,7 @@ def _states(writer: ResultBagWriter, states: ObstacleStates) -> Any:
 def _capsule(writer: ResultBagWriter, t: float, ns: str, index: int, a: np.ndarray,
              b: np.ndarray, radius_m: float, rgba: tuple[float, float, float, float]
              ) -> list[dict[str, Any]]:
-    """A capsule as the node draws it (:func:`cbf_safety.ros.markers.capsule_markers`)."""
+    """Return a capsule's markers as the node draws them (``ros.markers.capsule_markers``)."""
     ends = [_sphere(writer, t, ns, 3 * index + k, p, 2 * radius_m, rgba)
             for k, p in ((1, a), (2, b))]
     span = b - a

@@ -42,7 +42,7 @@ def _marker(ns: str, index: int, kind: int, stamp: TimeMsg, lifetime: DurationMs
 
 def sphere_marker(ns: str, index: int, centre: np.ndarray, radius_m: float, color: ColorRGBA,
                   stamp: TimeMsg, lifetime: DurationMsg) -> Marker:
-    """A sphere of ``radius_m`` (m) at ``centre`` (3,) m."""
+    """Return a sphere of ``radius_m`` (m) at ``centre`` (3,) m."""
     marker = _marker(ns, index, Marker.SPHERE, stamp, lifetime, color)
     p = marker.pose.position
     p.x, p.y, p.z = (float(c) for c in centre)
@@ -52,9 +52,11 @@ def sphere_marker(ns: str, index: int, centre: np.ndarray, radius_m: float, colo
 
 def capsule_markers(ns: str, index: int, start: np.ndarray, end: np.ndarray, radius_m: float,
                     color: ColorRGBA, stamp: TimeMsg, lifetime: DurationMsg) -> list[Marker]:
-    """A capsule from ``start`` to ``end`` (3,) m of ``radius_m`` (m): a cylinder along the
-    segment (id 3·index) and a sphere at each end (3·index + 1, + 2); ends closer than
-    1 µm give the two spheres only."""
+    """Return a capsule from ``start`` to ``end`` (3,) m of ``radius_m`` (m).
+
+    A cylinder along the segment (id 3·index) and a sphere at each end (3·index + 1, + 2);
+    ends closer than 1 µm give the two spheres only.
+    """
     a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
     markers = [sphere_marker(ns, 3 * index + 1, a, radius_m, color, stamp, lifetime),
                sphere_marker(ns, 3 * index + 2, b, radius_m, color, stamp, lifetime)]

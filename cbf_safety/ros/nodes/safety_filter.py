@@ -548,8 +548,11 @@ class SafetyFilterNode(CbfNode):
             self.markers_pub.publish(self._markers(now, command))
 
     def _markers(self, now: float, command: ArmCommand) -> MarkerArray:
-        """The control points and link capsules coloured by h, the obstacle points (now and
-        as predicted for the filter) and the person's limbs the filter used."""
+        """Return the markers of this cycle (see :mod:`cbf_safety.ros.markers`).
+
+        The control points and link capsules coloured by h, the obstacle points (now and as
+        predicted for the filter) and the person's limbs the filter used.
+        """
         plan = self.supervisor.plan
         assert plan is not None
         stamp = s_to_stamp(now)
