@@ -17,6 +17,7 @@ from geometry_msgs.msg import PoseArray
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
 
 from cbf_safety.core.obstacle_inputs import PERSON_KEYPOINT_RADII_M
 from cbf_safety.experiment.closed_loop import ExperimentConfig
@@ -93,6 +94,7 @@ def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody
         ros, tmp_path):
     """No keypoint sphere touched; radii in /obstacle/state; the flange moves before and after."""
     processes, probe = ros
+    drawn = probe.record('/safety_filter/markers', MarkerArray, DEEP)
     run, poses, reports = _run_person(processes, probe, tmp_path)
     stamps, distances = _clearances(run.states, poses)
     assert distances.size > 500, processes.log('obstacle_tracker')
@@ -106,6 +108,12 @@ def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody
     assert radius['poses/1'] == PERSON_KEYPOINT_RADII_M[1]     # the torso's 0.2 m
     assert radius['poses/4'] == PERSON_KEYPOINT_RADII_M[4]     # a hand's 0.08 m
     assert any(len(m.joint_names) == 0 for _, m in reports)    # "nobody in view"
+    # What RViz draws: the four link capsules (a cylinder and two ends each) and, while the
+    # person is there, their six keypoints as the filter kept clear of them.
+    assert drawn, processes.log('safety_filter')
+    kinds = [[m.type for m in msg.markers if m.ns == 'link_capsules'] for _, msg in drawn]
+    assert all(k == [Marker.CYLINDER, Marker.SPHERE, Marker.SPHERE] * 4 for k in kinds)
+    assert max(sum(m.ns == 'obstacle' for m in msg.markers) for _, msg in drawn) >= 6
 
     t, speed = _flange_speeds(run.states, min(stamp_s(m) for _, m in poses))
     before = (t > 0.3) & (t < ENTERS_S - 0.1)
