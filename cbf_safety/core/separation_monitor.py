@@ -30,12 +30,17 @@ pairs too: each arm element (sphere, link capsule) with its nearest point on eac
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cbf_safety.core.capsule_barrier import segment_point_distance, segment_segment_distance
+from cbf_safety.core.capsule_barrier import (Capsule, capsule_ends, checked_capsules,
+                                             segment_point_distance, segment_segment_distance)
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
+
+if TYPE_CHECKING:
+    from cbf_safety.core.robot_model import RobotModel
 
 
 @dataclass(frozen=True)
@@ -228,6 +233,21 @@ class SeparationMonitor:
         if self.capsule_radii_m.shape[0] != self.capsule_ends.shape[0]:
             raise ValueError(f'{self.capsule_ends.shape[0]} capsules, '
                              f'{self.capsule_radii_m.shape[0]} capsule radii')
+
+    @classmethod
+    def for_robot(cls, config: SeparationMonitorConfig, robot: RobotModel,
+                  capsules: Sequence[Capsule | tuple[str, str, str, float]] = ()
+                  ) -> SeparationMonitor:
+        """Return the monitor of this robot's control-point spheres and link capsules.
+
+        Raises:
+            ConfigError: a capsule names a control point the robot does not have.
+        """
+        links = checked_capsules('SSM', capsules, required=False)
+        start, end = capsule_ends('SSM', links, robot)
+        return cls(config, [p.radius for p in robot.control_points],
+                   np.array([start, end], dtype=int).T.reshape(-1, 2),
+                   [c.radius_m for c in links])
 
     def scale(self, positions: ArrayLike, velocities: ArrayLike, person_points: ArrayLike,
               person_radii_m: ArrayLike, segments: ArrayLike | None = None,

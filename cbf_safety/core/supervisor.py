@@ -55,7 +55,17 @@ Section VII-B), in this order:
    restarting it at a prediction would step the velocity. So no command ever lies farther
    from the last measured position than the velocity limit allows over one period plus
    the delay (plus the measurement's age).
-6. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`, or
+6. **SSM's protective stop** (with a :class:`~cbf_safety.core.separation_monitor.
+   SeparationMonitor`, the ``ssm`` baseline): the monitor's speed scale s
+   (:meth:`CycleSupervisor.speed_scale`) from the measured robot (position and velocity,
+   :meth:`CycleSupervisor.on_measured`) and the tracker's newest estimate of the persons
+   (:meth:`CycleSupervisor.on_persons`: SSM measures the separation now, not at t + τ).
+   s = 0 brakes (``protective_stop``): a person closer than the protective separation
+   distance of a robot at rest, or no fresh estimate or measured joint state (older than
+   ``obstacle_timeout_s`` at t, or stamped beyond ``max_future_s`` ahead of it). The
+   speed scale itself is the task's to obey (a speed override); the stop is not: a task
+   that ignores the override still stops here.
+7. Otherwise the QP of eq. (18) (:meth:`ArmSafetyFilter.step`, or
    :meth:`ArmSafetyFilter.step_joint` when the nominal is a streamed joint target, see
    :meth:`CycleSupervisor.on_joint_target`) on the obstacles at
    t + τ: a fresh prediction (at most ``carry_limit_s`` old) carried with its velocity and
@@ -85,16 +95,18 @@ from cbf_safety.core.delay_predictor import DelayPredictor, DelayPredictorConfig
 from cbf_safety.core.joint_nominal import JointTargetTracker, JointTargetTrackerConfig
 from cbf_safety.core.obstacle_states import CONFLICT, UNCONFIRMED, ObstacleStates
 from cbf_safety.core.person_limbs import Limb, checked_limbs, limb_segments
+from cbf_safety.core.separation_monitor import SeparationMonitor
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
 #: What a cycle decided, from best to worst (the order /diagnostics reports the worst in).
-STATUSES = ('optimal', 'relaxed', 'stale', 'uncertain', 'stop', 'conflict')
+STATUSES = ('optimal', 'relaxed', 'protective_stop', 'stale', 'uncertain', 'stop',
+            'conflict')
 #: Codes of the offline log (ClosedLoopLog.status) and the result bag's diagnostics.
 STATUS_CODES = {name: code for code, name in enumerate(
-    ('optimal', 'relaxed', 'stop', 'stale', 'uncertain', 'conflict'))}
+    ('optimal', 'relaxed', 'stop', 'stale', 'uncertain', 'conflict', 'protective_stop'))}
 #: /diagnostics level of each status: 0 OK, 1 WARN, 2 ERROR.
-STATUS_LEVELS = {'optimal': 0, 'relaxed': 1, 'stale': 1, 'uncertain': 1, 'stop': 2,
-                 'conflict': 2, 'waiting': 1}
+STATUS_LEVELS = {'optimal': 0, 'relaxed': 1, 'protective_stop': 1, 'stale': 1,
+                 'uncertain': 1, 'stop': 2, 'conflict': 2, 'waiting': 1}
 
 
 @dataclass(frozen=True)
@@ -197,13 +209,16 @@ class CycleSupervisor:
 
     def __init__(self, safety: ArmSafetyFilter, config: SupervisorConfig,
                  journal: Callable[[dict[str, Any]], None] | None = None,
-                 joint_target: JointTargetTrackerConfig | None = None) -> None:
+                 joint_target: JointTargetTrackerConfig | None = None,
+                 separation: SeparationMonitor | None = None) -> None:
         """Supervise ``safety``; ``journal`` (if given) receives every input and cycle call.
 
         The journal's records (plain floats and lists, JSON-ready) fed back through
         :func:`replay_journal` into a fresh supervisor reproduce its decisions exactly.
         ``joint_target`` holds the gains of the PD law for joint targets
         (:meth:`on_joint_target`; default :class:`JointTargetTrackerConfig`'s).
+        ``separation``: SSM's monitor, for rule 6 and :meth:`speed_scale` (the ``ssm``
+        baseline, with ``obstacle_rows`` False); None: no such rule, s = 1.
         """
         self.journal = journal
         self.joint_target_config = joint_target
@@ -232,6 +247,12 @@ class CycleSupervisor:
         self._limb_segments: tuple[np.ndarray, np.ndarray] | None = None
         self._limb_report: ObstacleStates | None = None
         self._doubled: tuple[np.ndarray, np.ndarray] | None = None
+        # SSM (rule 6): the persons now, the limbs of the names last seen, s of a cycle.
+        self.separation = separation
+        self.persons: ObstacleStates | None = None
+        self._person_limbs: tuple[list[str] | None, np.ndarray, np.ndarray] = (
+            None, np.zeros((0, 2), dtype=np.intp), np.zeros(0))
+        self._scale: tuple[float, float, str] | None = None  # (now_s, s, why s = 0)
 
     @staticmethod
     def _carrier(config: SupervisorConfig) -> DelayPredictor:
@@ -263,22 +284,32 @@ class CycleSupervisor:
             self.filter.reset(q, v)
             self.started = True
 
-    def on_measured(self, stamp_s: float, q: ArrayLike) -> None:
-        """Take the robot's measured joint positions at ``stamp_s``."""
+    def on_measured(self, stamp_s: float, q: ArrayLike, v: ArrayLike | None = None) -> None:
+        """Take the robot's measured joint positions (rad) and velocities (rad/s, for SSM)."""
         if self.journal is not None:
-            self.journal({'kind': 'measured', 'stamp': float(stamp_s), 'q': _floats(q)})
-        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float), _NO_VELOCITY)
+            record = {'kind': 'measured', 'stamp': float(stamp_s), 'q': _floats(q)}
+            if v is not None:
+                record['v'] = _floats(v)
+            self.journal(record)
+        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float),
+                               _NO_VELOCITY if v is None else np.array(v, dtype=float))
+        self._scale = None
 
     def on_obstacles(self, states: ObstacleStates) -> None:
         """Take the obstacle points predicted to ``states.stamp_s``."""
         if self.journal is not None:
-            self.journal({'kind': 'obstacles', 'stamp': float(states.stamp_s),
-                          'measured': states.measured_s, 'names': list(states.names),
-                          'p': np.asarray(states.positions, dtype=float).tolist(),
-                          'v': np.asarray(states.velocities, dtype=float).tolist(),
-                          'a': np.asarray(states.accelerations, dtype=float).tolist(),
-                          'r': None if states.radii is None else _floats(states.radii)})
+            self.journal(_states_record('obstacles', states))
         self.obstacles = states
+
+    def on_persons(self, states: ObstacleStates) -> None:
+        """Take the tracker's newest estimate of the persons (not predicted), for SSM.
+
+        Without a ``separation`` monitor it is kept and not used.
+        """
+        if self.journal is not None:
+            self.journal(_states_record('persons', states))
+        self.persons = states
+        self._scale = None
 
     def on_nominal(self, stamp_s: float, u_des: ArrayLike) -> None:
         """Take the nominal task's desired task-frame acceleration (6,)."""
@@ -357,6 +388,11 @@ class CycleSupervisor:
             return self._brake(now_s, dt, 'uncertain', f'{", ".join(unconfirmed)}: position '
                                'known, motion not confirmed', self._points(obstacles),
                                reanchored)
+        if self.separation is not None:
+            scale, why = self._separation(now_s)
+            if scale <= 0.0:
+                return self._brake(now_s, dt, 'protective_stop', why,
+                                   self._points(obstacles), reanchored)
         used = self.obstacles_at(target) if self.config.obstacle_rows else ObstacleSet.empty()
         assert self.plan is not None
         if self._joint_nominal:
@@ -373,6 +409,64 @@ class CycleSupervisor:
             status = 'conflict'
         self._sent(now_s, command)
         return Decision(now_s, status, reason, command, used, reanchored, dt)
+
+    def speed_scale(self, now_s: float) -> float:
+        """Return SSM's speed scale s in [0, 1] at ``now_s`` (rule 6); 1 without a monitor.
+
+        The largest share of the robot's current speed that keeps every (robot element,
+        person point or limb) pair at least the protective separation distance apart
+        (:meth:`SeparationMonitor.scale`); 0 also without a fresh person estimate and
+        measured joint state; 1 with nobody in view. The task obeys it (a speed
+        override); :meth:`cycle` brakes at 0 whatever the task does.
+        """
+        return self._separation(now_s)[0]
+
+    def _separation(self, now_s: float) -> tuple[float, str]:
+        """Return (s, why s = 0 or ''), computed once per cycle and inputs."""
+        if self.separation is None:
+            return 1.0, ''
+        cached = self._scale
+        if cached is None or cached[0] != now_s:
+            cached = self._scale = (now_s, *self._measure_separation(now_s))
+        return cached[1], cached[2]
+
+    def _measure_separation(self, now_s: float) -> tuple[float, str]:
+        assert self.separation is not None
+        persons, measured = self.persons, self.measured
+        if persons is None:
+            return 0.0, 'SSM: no person estimate yet'
+        if measured is None or measured.v.shape != measured.q.shape:
+            return 0.0, 'SSM: no measured joint state with velocities yet'
+        for what, stamp in (('person estimate', persons.stamp_s),
+                            ('measured joint state', measured.stamp_s)):
+            problem = self._age(what, stamp, now_s)
+            if problem:
+                return 0.0, f'SSM: {problem}'
+        if not persons.names:
+            return 1.0, ''
+        snap = self.filter.robot.snapshot(measured.q, measured.v)
+        floor = self.filter.config.obstacle_radius
+        radii = (np.full(len(persons.names), floor) if persons.radii is None
+                 else np.maximum(persons.radii, floor))
+        segments, segment_radii = self._person_segments(persons)
+        scale = self.separation.scale(
+            snap.positions, snap.point_velocities(), persons.positions, radii, segments,
+            None if segment_radii is None else np.maximum(segment_radii, floor))
+        if scale > 0.0:
+            return scale, ''
+        return 0.0, ('SSM: a person within the protective separation distance of the robot '
+                     'at rest')
+
+    def _person_segments(self, persons: ObstacleStates
+                         ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """Return the limbs' segments and radii among the persons' names (once per names)."""
+        if not self.config.limbs:
+            return None, None
+        names, segments, radii = self._person_limbs
+        if names != persons.names:
+            segments, radii = limb_segments(persons.names, self.config.limbs)
+            self._person_limbs = (list(persons.names), segments, radii)
+        return (segments, radii) if segments.size else (None, None)
 
     def _by_status(self, obstacles: ObstacleStates) -> tuple[list[str], list[str]]:
         """Names of the unconfirmed and of the conflicting points (once per report)."""
@@ -607,13 +701,33 @@ def _floats(values: ArrayLike) -> list[float]:
     return [float(x) for x in np.asarray(values, dtype=float).ravel()]
 
 
+def _states_record(kind: str, states: ObstacleStates) -> dict[str, Any]:
+    """Return the journal record of an obstacle report (``obstacles`` or ``persons``)."""
+    return {'kind': kind, 'stamp': float(states.stamp_s), 'measured': states.measured_s,
+            'names': list(states.names),
+            'p': np.asarray(states.positions, dtype=float).tolist(),
+            'v': np.asarray(states.velocities, dtype=float).tolist(),
+            'a': np.asarray(states.accelerations, dtype=float).tolist(),
+            'r': None if states.radii is None else _floats(states.radii)}
+
+
+def _states(record: dict[str, Any]) -> ObstacleStates:
+    """Return the obstacle report of a journal record (:func:`_states_record`)."""
+    k = len(record['names'])
+    radii = record.get('r')
+    return ObstacleStates(record['stamp'], list(record['names']),
+                          *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva'),
+                          record.get('measured'),
+                          None if radii is None else np.array(radii, dtype=float))
+
+
 def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSupervisor
                    ) -> list[Decision]:
     """Feed a journal's records to ``supervisor``; return the decisions that sent a command.
 
     Records of the kinds a :class:`CycleSupervisor`'s journal writes ('plan', 'measured',
-    'obstacles', 'nominal', 'joint_target', 'publishers', 'cycle'), in order. Unknown kinds
-    raise ValueError.
+    'obstacles', 'persons', 'nominal', 'joint_target', 'publishers', 'cycle'), in order.
+    Unknown kinds raise ValueError.
     """
     decisions = []
     for record in records:
@@ -621,14 +735,11 @@ def replay_journal(records: Iterable[dict[str, Any]], supervisor: CycleSuperviso
         if kind == 'plan':
             supervisor.on_plan(record['stamp'], record['q'], record['v'])
         elif kind == 'measured':
-            supervisor.on_measured(record['stamp'], record['q'])
+            supervisor.on_measured(record['stamp'], record['q'], record.get('v'))
         elif kind == 'obstacles':
-            k = len(record['names'])
-            radii = record.get('r')
-            supervisor.on_obstacles(ObstacleStates(
-                record['stamp'], list(record['names']),
-                *(np.array(record[key], dtype=float).reshape(k, 3) for key in 'pva'),
-                record.get('measured'), None if radii is None else np.array(radii, dtype=float)))
+            supervisor.on_obstacles(_states(record))
+        elif kind == 'persons':
+            supervisor.on_persons(_states(record))
         elif kind == 'nominal':
             supervisor.on_nominal(record['stamp'], record['u'])
         elif kind == 'joint_target':

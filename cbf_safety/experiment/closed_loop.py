@@ -81,9 +81,9 @@ class ExperimentConfig:
         method: the safety layer: ``cbf``, the filter of eq. (18) with the obstacle rows of
             eq. (17); or ``ssm``, ISO/TS 15066 speed and separation monitoring: the same
             filter without obstacle rows (joint limits, the supervisor's stale, unconfirmed
-            and conflict rules kept) and the line task's speed scaled by
-            :func:`~cbf_safety.core.separation_monitor.speed_scale` on the measured robot
-            and the newest tracker estimate.
+            and conflict rules kept), the line task's speed scaled by the supervisor's
+            :meth:`~cbf_safety.core.supervisor.CycleSupervisor.speed_scale` on the measured
+            robot and the newest tracker estimate, and its protective stop at s = 0.
         ssm: the SSM parameters; None for :meth:`ssm_config`'s, from this robot's limits.
         capsules: link capsules between control points (a barrier row per capsule and
             obstacle point, and in the report's distances); empty: spheres only.
@@ -315,7 +315,10 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
     robot = config.robot()
     q0 = solve_pose(robot, config.task.line_start, FLANGE_DOWN, np.array(config.start_guess))
     safety = ArmSafetyFilter(robot, fcfg, q0, barriers=config.barriers())
-    supervisor = CycleSupervisor(safety, config.supervisor())
+    supervisor = CycleSupervisor(safety, config.supervisor(), separation=(
+        SeparationMonitor.for_robot(config.ssm_config(), robot, config.capsules)
+        if config.method == 'ssm' else None))
+    ssm = supervisor.separation is not None
     lookahead = supervisor.config.delay_s
     estimate = None
     u_des = np.zeros(6)
@@ -395,15 +398,11 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                                            log.u_des, log.reference, log.status, log.flange_cmd,
                                            log.flange_actual)
     filtered = (STATUS_CODES['optimal'], STATUS_CODES['relaxed'], STATUS_CODES['stop'])
-    ssm = (SeparationMonitor(config.ssm_config(), point_radii, capsule_ends, capsule_radii)
-           if config.method == 'ssm' else None)
     scale = 1.0
     speed_scale_log = log.speed_scale = np.ones(c)
 
     next_message = 0
     published = -np.inf  # newest sample stamp the tracker has reported
-    ssm_points: tuple[np.ndarray, ...] | None = None  # SSM's persons: points, radii, limbs
-    ssm_limbs: tuple = (None,)  # (names, segments, radii) of the last names seen
     for i, t in enumerate(times.tolist()):
         first = next_message
         nobody = False
@@ -433,19 +432,14 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
                 prediction = ObstacleStates(t + delay, report.names, p, v, a, report.stamp_s,
                                             report.radii)
             supervisor.on_obstacles(prediction)
+            if ssm:  # SSM measures to the report itself, as the node to /obstacle/state
+                supervisor.on_persons(report)
             if single:
                 estimate = tracker.estimate(names[0], t)
             else:
                 reports.append((t, report, prediction))
                 estimate, nearest = _nearest_estimate(report, points_actual[i - 1] if i else
                                                       None)
-                ssm_points = (report.positions, np.maximum(report.radii, fcfg.obstacle_radius))
-                if config.limbs:  # the limbs of these names (the same, report after report)
-                    if ssm_limbs[0] != report.names:
-                        limbs, limb_radii = limb_segments(report.names, config.limbs)
-                        ssm_limbs = (list(report.names), limbs,
-                                     np.maximum(limb_radii, fcfg.obstacle_radius))
-                    ssm_points += ssm_limbs[1:]
 
         while restarts and restarts[0][0] <= t - t0:
             _, offset = restarts.pop(0)
@@ -464,21 +458,15 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
         q_meas, v_meas = plant.state(t)
         driver_dead = bool(gaps) and _inside(gaps, t - t0)
         if not driver_dead:
-            supervisor.on_measured(t, q_meas)
+            supervisor.on_measured(t, q_meas, v_meas)
             if use_predictor:
                 q_plan, v_plan = predictor.predict_robot(t, q_meas, v_meas)
             else:
                 q_plan, v_plan = q_meas, v_meas
             plan_stamp = t + lookahead
             supervisor.on_plan(plan_stamp, q_plan, v_plan)
-            if ssm is not None:
-                scale = 1.0
-                persons = ((estimate.position, [fcfg.obstacle_radius])
-                           if single and estimate is not None else ssm_points)
-                if persons is not None:
-                    now = robot.snapshot(q_meas, v_meas)
-                    scale = ssm.scale(now.positions, now.point_velocities(), *persons)
-                speed_scale_log[i] = scale
+            if ssm:  # the speed override; at 0 the supervisor brakes too (protective stop)
+                scale = speed_scale_log[i] = supervisor.speed_scale(t)
             snap = robot.snapshot_reused(q_plan, v_plan)
             twist = snap.task_jacobian.dot(v_plan)
             u_des = task.update(t, snap.task_position, snap.task_rotation, twist[:3],

@@ -33,7 +33,9 @@ STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
 STATUS_MESSAGES = {'optimal': 'ok', 'relaxed': 'QP infeasible: relaxed QP moves away',
                    'stop': 'strongest stop', 'stale': 'input data stale: stopping',
                    'uncertain': 'obstacle not confirmed: stopping',
-                   'conflict': 'conflicting sources: stopping'}
+                   'conflict': 'conflicting sources: stopping',
+                   'protective_stop': 'SSM: a person within the protective separation '
+                                      'distance: stopping'}
 #: Markers are written at every MARKER_EVERY-th cycle (25 Hz at 125 Hz): enough to watch.
 MARKER_EVERY = 5
 

@@ -13,6 +13,7 @@ stop (s = 0) brings the arm to rest.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PoseArray
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
@@ -59,8 +60,12 @@ def _clearances(states, poses) -> tuple[np.ndarray, np.ndarray]:
     return np.array(stamps), np.array(out)
 
 
-def _run_person(processes, probe, tmp_path, filter_overrides: tuple[str, ...] = ()):
-    """Play the person bag through the pipeline; return the recording, poses, reports."""
+def _run_person(processes, probe, tmp_path, filter_overrides: tuple[str, ...] = (),
+                remaps: dict[str, tuple[str, ...]] | None = None):
+    """Play the person bag through the pipeline; return the recording, poses, reports.
+
+    ``remaps``: ``from:=to`` rules per node.
+    """
     assert isinstance(probe, RosProbe)
     bag = person_bag(tmp_path / 'person')
     run = Recording(probe)
@@ -69,7 +74,7 @@ def _run_person(processes, probe, tmp_path, filter_overrides: tuple[str, ...] = 
     overrides = {'obstacle_tracker': ("input_topics:=['']", f'pose_array_topics:=[{TOPIC}]'),
                  'safety_filter': filter_overrides}
     for node in PIPELINE:
-        processes.start(node, *overrides.get(node, ()))
+        processes.start(node, *overrides.get(node, ()), remaps=(remaps or {}).get(node, ()))
     for node in PIPELINE:
         probe.parameters(node, timeout=30.0)
     player = processes.start('bag_player', f'bag:={bag}')
@@ -125,12 +130,20 @@ def test_a_person_on_a_pose_array_is_kept_clear_of_and_the_arm_works_when_nobody
           f'tracker levels {sorted(levels)}')
 
 
+@pytest.mark.parametrize('task', ['obeys', 'deaf'])
 def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_nobody_is(
-        ros, tmp_path):
-    """method:=ssm: s = 1 with nobody in view, a protective stop (s = 0) at rest, then work."""
+        ros, tmp_path, task):
+    """method:=ssm: s = 1 with nobody in view, a protective stop (s = 0) at rest, then work.
+
+    ``deaf``: the line task never hears the speed scale (its topic remapped away, as a task
+    node of one's own that knows nothing of it) and runs at full speed: the filter's own
+    protective stop still brings the arm to rest while s = 0.
+    """
     processes, probe = ros
     scales = probe.record('/safety_filter/speed_scale', Float64, DEEP)
-    run, poses, _ = _run_person(processes, probe, tmp_path, ('method:=ssm',))
+    remaps = {'nominal_trajectory': ('safety_filter/speed_scale:=nobody_listens',)}
+    run, poses, _ = _run_person(processes, probe, tmp_path, ('method:=ssm',),
+                                remaps if task == 'deaf' else None)
     probe.spin_for(0.5)  # the bag is over: the tracker falls silent, the estimate ages
     assert 'SSM (ISO/TS 15066' in processes.log('safety_filter')
     assert scales[-1][1].data == 0.0, 'an old estimate must be a protective stop, not s = 1'
@@ -160,5 +173,8 @@ def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_n
         inside = (t > first + settle) & (t < last)
         assert inside.any() and speed[inside].mean() < 0.005, (first, last, speed[inside])
     assert speed[t > LEAVES_S + 0.5].max() > 0.1, 'the arm did not resume after the person left'
-    print(f'\nSSM live: {len(held)} protective stop(s) of '
+    reports = diagnostics_of(run.diagnostics, 'safety_filter')
+    stops = sum(int(r.get('protective_stop_cycles', 0)) for r in reports)
+    assert stops > 0, 'the filter never braked for SSM itself'  # it does, task or not
+    print(f'\nSSM live ({task} task): {len(held)} protective stop(s) of '
           f'{sum(b - a for a, b in held):.1f} s held at rest')

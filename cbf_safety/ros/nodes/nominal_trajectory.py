@@ -13,7 +13,7 @@ monitoring: the reference's speed is at most the speed scale s on
 ``/safety_filter/speed_scale`` (``std_msgs/Float64``, the smallest of those received in the
 last 50 ms, so a second publisher cannot raise it), and s = 0 (a protective stop) once the
 newest is older than 0.25 s. Before any speed scale is heard the task runs at full speed
-(the CBF filter publishes none).
+(the CBF filter publishes none; with SSM the filter brakes by itself at s = 0).
 """
 
 from __future__ import annotations

@@ -70,8 +70,6 @@ from visualization_msgs.msg import MarkerArray
 from cbf_safety.core.arm_safety_filter import ArmCommand, ArmSafetyFilter
 from cbf_safety.core.errors import CbfSafetyError, ConfigError
 from cbf_safety.core.errors import one_line
-from cbf_safety.core.obstacle_states import ObstacleStates
-from cbf_safety.core.person_limbs import limb_segments
 from cbf_safety.core.separation_monitor import SeparationMonitor
 from cbf_safety.core.supervisor import STATUS_LEVELS, STATUSES, CycleSupervisor, DecisionSummary
 from cbf_safety.experiment.closed_loop import filter_barriers
@@ -167,18 +165,8 @@ class SafetyFilterNode(CbfNode):
         if problem:
             raise ConfigError(problem)
         self.method = method(values)
-        self.monitor: SeparationMonitor | None = None
-        if self.method == 'ssm':
-            index = {name: j for j, name in enumerate(self.point_names)}
-            self.monitor = SeparationMonitor(
-                separation_config(values), [p.radius for p in self.robot.control_points],
-                [[index[c.start], index[c.end]] for c in links], [c.radius_m for c in links])
-        self._measured: tuple[np.ndarray, np.ndarray] | None = None
-        self._measured_stamp_s = -math.inf
-        self._persons: ObstacleStates | None = None  # the tracker's newest report (SSM)
-        # SSM's limbs: the names they were computed for, segments, radii (m).
-        self._person_limbs: tuple[list[str] | None, np.ndarray, np.ndarray] = (
-            None, np.zeros((0, 2), dtype=int), np.zeros(0))
+        monitor = (SeparationMonitor.for_robot(separation_config(values), self.robot, links)
+                   if self.method == 'ssm' else None)
         self.speed_scale = 0.0
         self._journal_file = None
         journal = None
@@ -186,7 +174,7 @@ class SafetyFilterNode(CbfNode):
             self._journal_file = open(values['input_log'], 'w', encoding='utf-8')
             journal = self._write_journal
         self.supervisor = CycleSupervisor(self.filter, supervisor_config(values), journal,
-                                          joint_target_config(values))
+                                          joint_target_config(values), monitor)
         self.params.validator = self._validate
         self.params.on_change(self._apply)
         self.delay = float(values['delay'])
@@ -213,7 +201,7 @@ class SafetyFilterNode(CbfNode):
         self.timing_pub = self.create_publisher(TimeReference, interface.TIMING,
                                                 STATE_QOS)
         self.speed_scale_pub = (self.create_publisher(Float64, interface.SPEED_SCALE, STATE_QOS)
-                                if self.monitor is not None else None)
+                                if monitor is not None else None)
         self.controller_order = controller_order(values['controller_joints'], self.joint_names)
         self.controller_pub = (self.create_publisher(Float64MultiArray,
                                                      values['controller_topic'], STATE_QOS)
@@ -245,7 +233,7 @@ class SafetyFilterNode(CbfNode):
                 STATE_QOS)
         self.create_timer(self.period, self._cycle)
         self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
-        layer = (f'gamma {self.filter.config.gamma:g} 1/s' if self.monitor is None else
+        layer = (f'gamma {self.filter.config.gamma:g} 1/s' if monitor is None else
                  'SSM (ISO/TS 15066, no obstacle rows; the speed scale on '
                  f'{self.speed_scale_pub.topic_name})')
         self.get_logger().info(
@@ -311,9 +299,7 @@ class SafetyFilterNode(CbfNode):
         joints = joint_arrays_or_warn(self, msg, self.joint_names,
                                       self.measured_sub.topic_name)
         if joints is not None:
-            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0])
-            self._measured = joints
-            self._measured_stamp_s = stamp_to_s(msg.header.stamp)
+            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), *joints)
 
     def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -332,11 +318,11 @@ class SafetyFilterNode(CbfNode):
 
         For SSM the estimate itself too: SSM measures the separation now, not at t + τ.
         """
-        if self.monitor is not None:
+        if self.supervisor.separation is not None:
             try:
-                self._persons = obstacle_states(msg)
+                self.supervisor.on_persons(obstacle_states(msg))
             except ValueError:
-                self._persons = None  # refused (and logged) as the prediction made of it is
+                pass  # refused (and logged) as the prediction made of it is; goes stale
         if msg.points:
             self._estimates.append((msg.header.stamp, motion_key(msg)))
             if self._prediction_key is not None:
@@ -419,43 +405,10 @@ class SafetyFilterNode(CbfNode):
 
     # -- the control cycle
 
-    def _separation_scale(self, now: float) -> float:
-        """Return SSM's speed scale s at ``now``.
-
-        0 (a protective stop) without a measured robot and a person estimate that are both
-        fresh: older than ``obstacle_timeout``, or stamped in the future by more than the
-        supervisor's ``max_future_s`` (a clock that runs ahead must not keep old data
-        fresh); 1 with nobody in view.
-        """
-        assert self.monitor is not None
-        persons, measured = self._persons, self._measured
-        if persons is None or measured is None:
-            return 0.0
-        config = self.supervisor.config
-        for stamp in (persons.stamp_s, self._measured_stamp_s):
-            age = now - stamp
-            if not -config.max_future_s <= age <= config.obstacle_timeout_s:
-                return 0.0
-        if not persons.names:
-            return 1.0
-        snap = self.robot.snapshot(*measured)
-        radii = (np.full(len(persons.names), self.filter.config.obstacle_radius)
-                 if persons.radii is None
-                 else np.maximum(persons.radii, self.filter.config.obstacle_radius))
-        segments = segment_radii = None
-        if self.limbs:
-            names, segments, segment_radii = self._person_limbs
-            if names != persons.names:  # once per list of names, not per cycle
-                segments, segment_radii = limb_segments(persons.names, self.limbs)
-                self._person_limbs = (list(persons.names), segments, segment_radii)
-            segment_radii = np.maximum(segment_radii, self.filter.config.obstacle_radius)
-        return self.monitor.scale(snap.positions, snap.point_velocities(), persons.positions,
-                                  radii, segments, segment_radii)
-
     def _cycle(self) -> None:
         now = now_s(self)
         if self.speed_scale_pub is not None:
-            scale = self._separation_scale(now)
+            scale = self.supervisor.speed_scale(now)  # the cycle below brakes at 0
             if (scale == 0.0) != (self.speed_scale == 0.0):
                 self.get_logger().warn('SSM: protective stop' if scale == 0.0 else
                                        'SSM: moving again')
