@@ -285,14 +285,27 @@ class CycleSupervisor:
             self.started = True
 
     def on_measured(self, stamp_s: float, q: ArrayLike, v: ArrayLike | None = None) -> None:
-        """Take the robot's measured joint positions (rad) and velocities (rad/s, for SSM)."""
+        """Take the robot's measured joint positions (rad) and velocities (rad/s, for SSM).
+
+        Without velocities (a driver that publishes positions only) they are the difference
+        of this measurement and the one before, when that is newer than
+        ``obstacle_timeout_s`` and older than 0.1 ms; else unknown (SSM then stops: a robot
+        of unknown speed is not one at rest).
+        """
         if self.journal is not None:
             record = {'kind': 'measured', 'stamp': float(stamp_s), 'q': _floats(q)}
             if v is not None:
                 record['v'] = _floats(v)
             self.journal(record)
-        self.measured = _Joint(float(stamp_s), np.array(q, dtype=float),
-                               _NO_VELOCITY if v is None else np.array(v, dtype=float))
+        stamp, q = float(stamp_s), np.array(q, dtype=float)
+        if v is not None:
+            velocity = np.array(v, dtype=float)
+        else:
+            velocity, before = _NO_VELOCITY, self.measured
+            if before is not None and 1e-4 < stamp - before.stamp_s <= (
+                    self.config.obstacle_timeout_s) and before.q.shape == q.shape:
+                velocity = (q - before.q) / (stamp - before.stamp_s)
+        self.measured = _Joint(stamp, q, velocity)
         self._scale = None
 
     def on_obstacles(self, states: ObstacleStates) -> None:
@@ -436,7 +449,7 @@ class CycleSupervisor:
         if persons is None:
             return 0.0, 'SSM: no person estimate yet'
         if measured is None or measured.v.shape != measured.q.shape:
-            return 0.0, 'SSM: no measured joint state with velocities yet'
+            return 0.0, 'SSM: no measured joint velocities yet'
         for what, stamp in (('person estimate', persons.stamp_s),
                             ('measured joint state', measured.stamp_s)):
             problem = self._age(what, stamp, now_s)

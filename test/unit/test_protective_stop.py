@@ -119,40 +119,42 @@ def test_a_person_within_the_stopping_distance_brakes_the_arm_to_rest(robot, q0)
 @pytest.mark.parametrize('fault, reason', [
     ('old person', 'SSM: person estimate 0.300 s old'),
     ('future person', 'SSM: person estimate stamped 0.200 s in the future'),
-    ('old joint state', 'SSM: measured joint state 0.300 s old'),
-    ('no velocities', 'SSM: no measured joint state with velocities yet')])
+    ('old joint state', 'SSM: measured joint state 0.300 s old')])
 def test_no_fresh_separation_is_a_protective_stop(robot, q0, fault, reason):
     """SSM cannot measure S without a fresh person estimate and joint state: it stops."""
     sup = _supervisor(robot, q0)
     t = _moving(sup)
     decision, scale = _cycle(
         sup, t, person_stamp={'old person': t - 0.3, 'future person': t + 0.2}.get(fault),
-        measured_stamp=t - 0.3 if fault == 'old joint state' else None,
-        velocities=fault != 'no velocities')
+        measured_stamp=t - 0.3 if fault == 'old joint state' else None)
     assert decision.status == 'protective_stop' and scale == 0.0
     assert decision.reason.startswith(reason), decision.reason
+
+
+def _slowing_hand(sup: CycleSupervisor, t: float) -> np.ndarray:
+    """A hand ahead of the flange (where it heads) with 0 < s < 1 there: S_p at rest < S <
+    S_p at the arm's speed."""
+    q, v = sup.arm.state(t)
+    snap = sup.filter.robot.snapshot(q, v)
+    direction = snap.task_jacobian[:3] @ v
+    direction /= np.linalg.norm(direction)
+    flange = _flange(sup, t)
+    radius = [EXPERIMENT.filter.obstacle_radius]
+
+    def scale_at(d: float) -> float:
+        return sup.separation.scale(snap.positions, snap.point_velocities(),
+                                    [flange + d * direction], radius)
+
+    band = [d for d in np.arange(0.5, 2.0, 0.01) if 0.0 < scale_at(d) < 1.0]
+    assert band and band[-1] - band[0] > 0.05  # slowing down over more than 5 cm
+    return flange + band[len(band) // 2] * direction
 
 
 def test_a_person_at_a_middle_distance_slows_the_override_without_a_stop(robot, q0):
     """Between S_p at rest and S_p at the arm's speed: 0 < s < 1 and the QP still runs."""
     sup = _supervisor(robot, q0)
     t = _moving(sup, 60)
-    flange = _flange(sup, t)
-    direction = sup.filter.robot.snapshot(*sup.arm.state(t)).task_jacobian[:3] @ \
-        sup.arm.state(t)[1]
-    direction /= np.linalg.norm(direction)
-    q, v = sup.arm.state(t)
-    snap = sup.filter.robot.snapshot(q, v)
-    radius = [EXPERIMENT.filter.obstacle_radius]
-
-    def scale_at(d: float) -> float:  # a hand d ahead of the flange, where it is heading
-        return sup.separation.scale(snap.positions, snap.point_velocities(),
-                                    [flange + d * direction], radius)
-
-    band = [d for d in np.arange(0.5, 2.0, 0.01) if 0.0 < scale_at(d) < 1.0]
-    assert band and band[-1] - band[0] > 0.05  # slowing down over more than 5 cm
-    hand = flange + band[len(band) // 2] * direction
-    decision, scale = _cycle(sup, t, hand)
+    decision, scale = _cycle(sup, t, _slowing_hand(sup, t))
     assert decision.status == 'optimal'
     assert 0.0 < scale < 1.0
 
@@ -173,3 +175,29 @@ def test_the_journal_replays_the_protective_stops_exactly(robot, q0, tmp_path):
     for a, b in zip(live, replayed[40:]):
         assert a.reason == b.reason
         np.testing.assert_array_equal(a.command.q, b.command.q)
+
+
+def test_a_position_only_joint_state_is_differenced_not_taken_for_a_robot_at_rest(robot, q0):
+    """A driver without velocities: SSM's speed is the measurements' difference (a robot at
+    rest would leave the hand's S_p short by S_r + S_s); one measurement alone: a stop."""
+    sup = _supervisor(robot, q0)
+    t = _moving(sup, 60)
+    hand = _slowing_hand(sup, t)
+    q = sup.arm.state(t)[0]
+    with_velocities = _cycle(sup, t, hand)[1]
+    assert 0.0 < with_velocities < 1.0
+    at_rest = sup.separation.scale(sup.filter.robot.snapshot(q, 0 * q).positions,
+                                   np.zeros((len(robot.control_points), 3)), [hand],
+                                   [EXPERIMENT.filter.obstacle_radius])
+    assert at_rest == 1.0  # what zeros for velocities would say
+    decision, positions_only = _cycle(sup, t + PERIOD, hand, velocities=False)
+    assert decision.status == 'optimal'
+    snap = sup.filter.robot.snapshot(*sup.arm.state(t + PERIOD))  # the true velocities
+    truth = sup.separation.scale(snap.positions, snap.point_velocities(), [hand],
+                                 [EXPERIMENT.filter.obstacle_radius])
+    assert 0.0 < positions_only == pytest.approx(truth, rel=0.05)
+
+    fresh = _supervisor(robot, q0)
+    decision, scale = _cycle(fresh, PERIOD, velocities=False)
+    assert decision.status == 'protective_stop' and scale == 0.0
+    assert decision.reason == 'SSM: no measured joint velocities yet'

@@ -299,7 +299,10 @@ class SafetyFilterNode(CbfNode):
         joints = joint_arrays_or_warn(self, msg, self.joint_names,
                                       self.measured_sub.topic_name)
         if joints is not None:
-            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), *joints)
+            # No velocities in the message (a position-only driver): the supervisor's own
+            # difference of the measurements, not the zeros of joint_arrays.
+            self.supervisor.on_measured(stamp_to_s(msg.header.stamp), joints[0],
+                                        joints[1] if len(msg.velocity) else None)
 
     def _on_obstacles(self, msg: MultiDOFJointTrajectory) -> None:
         try:
