@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter
-from cbf_safety.core.inverse_kinematics import solve_pose
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.core.separation_monitor import SeparationMonitor, protective_separation
 from cbf_safety.core.simulated_robot import DelayLineRobot
 from cbf_safety.core.supervisor import CycleSupervisor, SupervisorConfig, replay_journal
-from cbf_safety.experiment.closed_loop import FLANGE_DOWN, ExperimentConfig
+from cbf_safety.experiment.closed_loop import ExperimentConfig
+import test_supervisor
 
 EXPERIMENT = ExperimentConfig(method='ssm')
 PERIOD = EXPERIMENT.filter.period_s
@@ -28,18 +28,8 @@ A_MAX = float(EXPERIMENT.filter.max_joint_acceleration)
 U_TOWARD_END = np.array([0.0, 3.0, 0.0, 0.0, 0.0, 0.0])  # 3 m/s² along the line, +y
 FAR = np.array([-1.5, 0.0, 0.5])
 
-
-@pytest.fixture(scope='module')
-def robot():
-    """The experiment's arm with its control points."""
-    return EXPERIMENT.robot()
-
-
-@pytest.fixture(scope='module')
-def q0(robot) -> np.ndarray:
-    """Flange on line_start, pointing down."""
-    return solve_pose(robot, EXPERIMENT.task.line_start, FLANGE_DOWN,
-                      np.array(EXPERIMENT.start_guess))
+# Fixtures: the experiment's arm, and its joints with the flange on line_start, pointing down.
+robot, q0 = test_supervisor.robot, test_supervisor.q0
 
 
 def _supervisor(robot, q0, journal=None, monitor=True) -> CycleSupervisor:
