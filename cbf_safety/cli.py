@@ -80,7 +80,9 @@ def _print_summary(summary: dict, out: Path) -> None:
           f"path progress {summary['path_progress']:.2f}, "
           f"tracking RMSE {summary['tracking_rmse_m'] * 1000:.1f} mm, "
           f"filter step median {summary['filter_step_us']['median']:.0f} µs")
-    print(f'results in {out}/ (summary.json, result/, barrier.png, trajectory.png)')
+    written = [name for name in ('summary.json', 'result', 'barrier.png', 'trajectory.png')
+               if (out / name).exists()]
+    print(f'results in {out}/ ({", ".join(n + "/" if n == "result" else n for n in written)})')
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -92,8 +94,8 @@ def _replay(args: argparse.Namespace) -> int:
                           args.method, args.inputs)
     out = args.out or default_out('replay', _bag_name(args.bag))
     if args.realtime and args.inputs:
-        raise BadInputError('--inputs is for the offline replay; live, the bag plays all its '
-                            'topics and the tracker\'s parameters choose (--params)')
+        raise BadInputError('--inputs is for the offline replay; live, every TransformStamped, '
+                            'PoseArray and MarkerArray topic of the bag is a tracker input')
     if args.realtime:
         try:
             from cbf_safety.ros.live import run_live

@@ -2,10 +2,13 @@
 
     ros2 launch cbf_safety experiment.launch.py
     ros2 launch cbf_safety experiment.launch.py bag:=/path/to/bag gamma:=10 record:=/tmp/out
+    ros2 launch cbf_safety experiment.launch.py bag:=/path/to/person_bag method:=ssm
 
 The pipeline's five nodes run in the one ``pipeline`` process (``layout:=separate``: each
 its own process, as ``ros2 run`` starts them); the bag player replays the bundled
-``walk_around`` recording (or ``bag:=``) on its obstacle topic, and with ``record:=FOLDER``
+``walk_around`` recording (or ``bag:=``, any bag whose TransformStamped, PoseArray and
+MarkerArray topics the tracker then takes), ``method:=ssm`` runs the ISO/TS 15066 baseline
+instead of the CBF filter, and with ``record:=FOLDER``
 the recorder writes the run as rosbag2 MCAP (the player waits for it). When the bag is
 played the launch ends: every node gets SIGINT, the recorder closes its bag. ``rviz:=true``
 adds RViz2 with ``config/rviz/experiment.rviz``, robot_state_publisher and the world ->
@@ -43,7 +46,8 @@ def _nodes(context):
         params, recorded = launch_parameter_file(
             share, LaunchConfiguration('bag').perform(context),
             LaunchConfiguration('gamma').perform(context),
-            LaunchConfiguration('record').perform(context), folder)
+            LaunchConfiguration('record').perform(context), folder,
+            LaunchConfiguration('method').perform(context))
     except BadInputError as err:
         # launch prints it on one line ("Caught exception in launch ...: <err>"), starts no
         # node and exits 1.
@@ -111,6 +115,10 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('record', default_value='',
                               description='folder to record the run to, must not exist '
                                           '(default: no recording)'),
+        DeclareLaunchArgument('method', default_value='', choices=['', 'cbf', 'ssm'],
+                              description='the safety layer: cbf (eq. (18)) or ssm (ISO/TS '
+                                          "15066 speed and separation monitoring; default: "
+                                          "the parameter file's, cbf)"),
         DeclareLaunchArgument('layout', default_value=LAYOUTS[0], choices=list(LAYOUTS),
                               description='the five nodes in one process (pipeline) or '
                                           'each its own process (separate)'),

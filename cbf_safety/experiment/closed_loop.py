@@ -511,34 +511,17 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
 
     # The report's distances, for all cycles at once (the same rounding as per cycle).
     log.line_deviation[:] = task.line_distances(flange_actual_log)
-    # (c, k, P) surface distances; an absent point (NaN) is no nearer than +inf.
-    pairs = np.linalg.norm(points_actual[:, :, None, :] - truth[:, None, :, :], axis=3) \
-        - point_radii[None, :, None] - obstacle_radii[None, None, :]
-    pairs = np.where(np.isnan(pairs), np.inf, pairs)
-    log.distance_actual[:] = pairs.min(axis=2)
-    nearest_point = pairs.min(axis=1)                                 # (c, P)
-    if config.capsules:
-        present = np.isfinite(truth[:, :, 0])                          # (c, P)
-        somewhere = np.where(present[:, :, None], truth, 0.0)
-        rho = segment_point_distance(points_actual[:, capsule_ends[:, 0], None, :],
-                                     points_actual[:, capsule_ends[:, 1], None, :],
-                                     somewhere[:, None, :, :]).distance   # (c, L, P)
-        capsule_pairs = rho - capsule_radii[None, :, None] - obstacle_radii[None, None, :]
-        capsule_pairs = np.where(present[:, None, :], capsule_pairs, np.inf)
-        log.capsule_distance = capsule_pairs.min(axis=2)
-        log.capsule_names = [cap.name for cap in config.capsules]
-        nearest_point = np.minimum(nearest_point, capsule_pairs.min(axis=1))
-    else:
-        log.capsule_distance = np.zeros((c, 0))
     segments, limb_radii = limb_segments(names, config.limbs)
-    if segments.size:  # the arm against the limbs on the recorded keypoints
-        limb_pairs = arm_limb_distances(
-            points_actual, point_radii, capsule_ends, capsule_radii, truth, segments,
-            np.maximum(limb_radii, fcfg.obstacle_radius))             # (c, k + L, M)
-        log.limb_distance = limb_pairs.min(axis=2)
+    distances = arm_distances(points_actual, truth, point_radii, obstacle_radii, capsule_ends,
+                              capsule_radii, segments,
+                              np.maximum(limb_radii, fcfg.obstacle_radius))
+    log.distance_actual[:] = distances.spheres
+    log.capsule_distance = distances.capsules
+    log.capsule_names = [cap.name for cap in config.capsules]
+    log.limb_distance = distances.limbs
+    if segments.size:
         log.limb_pairs = segments
-    else:
-        log.limb_distance = np.zeros((c, 0))
+    nearest_point = distances.per_point
     if not single:  # the recorded point nearest to the arm, for the plots and markers
         closest = nearest_point.argmin(axis=1)
         log.obstacle_recorded[:] = truth[np.arange(c), closest]
@@ -546,6 +529,71 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
     log.nominal_path_m = config.task.speed * float(times[-1] - times[0])
     log.rejected_samples = dict(tracker.rejected)
     return log
+
+
+@dataclass(frozen=True)
+class ArmDistances:
+    """The arm's surface distances to the recorded obstacle at c instants (m; +inf: none).
+
+    Attributes:
+        spheres: (c, k) each control-point sphere to its nearest obstacle point's sphere.
+        capsules: (c, L) each link capsule to its nearest obstacle point's sphere.
+        limbs: (c, k + L) each sphere, then capsule, to its nearest limb; (c, 0) without.
+        per_point: (c, P) each obstacle point to the nearest sphere or capsule.
+    """
+
+    spheres: np.ndarray
+    capsules: np.ndarray
+    limbs: np.ndarray
+    per_point: np.ndarray
+
+    def nearest(self) -> np.ndarray:
+        """(c,) the smallest of them all: the arm's clearance."""
+        nearest = self.spheres.min(axis=1)
+        for more in (self.capsules, self.limbs):
+            if more.shape[1]:
+                nearest = np.minimum(nearest, more.min(axis=1))
+        return nearest
+
+
+def arm_distances(points: np.ndarray, truth: np.ndarray, point_radii: np.ndarray,
+                  obstacle_radii: np.ndarray, capsule_ends: np.ndarray,
+                  capsule_radii: np.ndarray, segments: np.ndarray | None = None,
+                  limb_radii: np.ndarray | None = None) -> ArmDistances:
+    """Return the arm's distances to the obstacle points (and limbs), as a replay reports.
+
+    Args:
+        points: (c, k, 3) the control points (the measured arm), m.
+        truth: (c, P, 3) the obstacle points' recorded positions, NaN where absent, m.
+        point_radii: (k,) the control points' radii; obstacle_radii: (P,) the points', m.
+        capsule_ends: (L, 2) control-point indices; capsule_radii: (L,) m.
+        segments: (M, 2) limbs between points; limb_radii: (M,) m; None or empty: no limbs.
+    """
+    c = points.shape[0]
+    # (c, k, P) surface distances; an absent point (NaN) is no nearer than +inf.
+    pairs = np.linalg.norm(points[:, :, None, :] - truth[:, None, :, :], axis=3) \
+        - point_radii[None, :, None] - obstacle_radii[None, None, :]
+    pairs = np.where(np.isnan(pairs), np.inf, pairs)
+    spheres = pairs.min(axis=2) if pairs.shape[2] else np.full(pairs.shape[:2], np.inf)
+    per_point = pairs.min(axis=1)                                     # (c, P)
+    capsules = np.zeros((c, 0))
+    if capsule_ends.size:
+        present = np.isfinite(truth[:, :, 0])                          # (c, P)
+        somewhere = np.where(present[:, :, None], truth, 0.0)
+        rho = segment_point_distance(points[:, capsule_ends[:, 0], None, :],
+                                     points[:, capsule_ends[:, 1], None, :],
+                                     somewhere[:, None, :, :]).distance   # (c, L, P)
+        capsule_pairs = rho - capsule_radii[None, :, None] - obstacle_radii[None, None, :]
+        capsule_pairs = np.where(present[:, None, :], capsule_pairs, np.inf)
+        capsules = (capsule_pairs.min(axis=2) if capsule_pairs.shape[2]
+                    else np.full(capsule_pairs.shape[:2], np.inf))
+        per_point = np.minimum(per_point, capsule_pairs.min(axis=1))
+    limbs = np.zeros((c, 0))
+    if segments is not None and np.size(segments):  # the arm against the limbs
+        limb_pairs = arm_limb_distances(points, point_radii, capsule_ends, capsule_radii,
+                                        truth, segments, limb_radii)   # (c, k + L, M)
+        limbs = limb_pairs.min(axis=2)
+    return ArmDistances(spheres, capsules, limbs, per_point)
 
 
 def at_rest(log: ClosedLoopLog) -> np.ndarray:

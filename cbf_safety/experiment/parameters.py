@@ -27,6 +27,7 @@ from cbf_safety.core.obstacle_inputs import (DEFAULT_RADII_M, MARKER_ARRAY,
 from cbf_safety.core.obstacle_tracker import ObstacleTrackerConfig
 from cbf_safety.core.person_limbs import Limb
 from cbf_safety.core.robot_model import ControlPoint
+from cbf_safety.core.safety_filter import QP_SOLVERS
 from cbf_safety.core.separation_monitor import SeparationMonitorConfig
 from cbf_safety.core.supervisor import SupervisorConfig
 from cbf_safety.experiment.closed_loop import (DEFAULT_CAPSULES, DEFAULT_CONTROL_POINTS,
@@ -58,6 +59,7 @@ class ParameterSpec:
             since ROS ranges are inclusive).
         tighten_only: a safety limit: at run time it may only be lowered, never raised above
             its start value (each element of an array against the start's).
+        choices: the values a string may take; empty: any.
     """
 
     name: str
@@ -68,6 +70,7 @@ class ParameterSpec:
     read_only: bool = False
     low_exclusive: bool = False
     tighten_only: bool = False
+    choices: tuple[str, ...] = ()
 
     def check(self, value: Any) -> str | None:
         """Return why ``value`` is not acceptable, or None when it is."""
@@ -95,6 +98,8 @@ class ParameterSpec:
                     f'got {type(value).__name__} {value!r}')
         if expected in (int, float):
             return self._check_numbers([float(value)])
+        if self.choices and value not in self.choices:
+            return f'{self.name} must be one of {", ".join(self.choices)}, got {value!r}'
         return None
 
     def _check_numbers(self, values: list[float]) -> str | None:
@@ -239,7 +244,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       read_only=True),
         ParameterSpec('qp_solver', _FILTER.settings.qp_solver,
                       "QP solver of the filter: 'proxqp' or 'daqp' (exact, faster)",
-                      read_only=True),
+                      read_only=True, choices=QP_SOLVERS),
         ParameterSpec('input_log', '', 'JSON-lines file to write every input and cycle the '
                       'supervisor sees, for an exact offline replay; empty for none',
                       read_only=True),
@@ -248,12 +253,13 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       "nominal/accel), 'joint_trajectory' (trajectory_msgs/JointTrajectory on "
                       "nominal/joint_trajectory, e.g. MoveIt Servo's) or 'joint_positions' "
                       "(std_msgs/Float64MultiArray on nominal/joint_positions, in the order of "
-                      "controller_joints)", read_only=True),
+                      "controller_joints)", read_only=True, choices=NOMINAL_INPUTS),
         ParameterSpec('method', METHODS[0],
                       "the safety layer: 'cbf' (eq. (18) with the obstacle rows of eq. (17)) "
                       "or 'ssm' (ISO/TS 15066 speed and separation monitoring: no obstacle "
                       'rows, the line task slowed by the speed scale published on '
-                      "safety_filter/speed_scale; needs nominal_input 'task')", read_only=True),
+                      "safety_filter/speed_scale; needs nominal_input 'task')", read_only=True,
+                      choices=METHODS),
         ParameterSpec('ssm_sensing_latency', _TRACKER.period_s,
                       "SSM: the sensing part of the reaction time T_r (T_r = it + 1/rate + "
                       'delay) [s]', 0.0, 1.0, read_only=True),

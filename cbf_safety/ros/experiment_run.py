@@ -16,7 +16,9 @@ from pathlib import Path
 from typing import Any
 
 from cbf_safety.core.errors import BadInputError
-from cbf_safety.experiment.bag_io import ObstacleRecording, read_obstacle_recording
+from cbf_safety.core.obstacle_inputs import MARKER_ARRAY, POSE_ARRAY, TRANSFORM
+from cbf_safety.experiment.bag_io import read_obstacles
+from cbf_safety.experiment.obstacle_samples import ObstacleSamples
 from cbf_safety.experiment.parameters import (NODES, default_parameters, load_parameter_file,
                                               specs_for, write_parameter_file)
 
@@ -44,14 +46,21 @@ def layout_executables(layout: str) -> tuple[str, ...]:
 RECORDED = ('/joint_states', '/joint_command', '/obstacle/state', '/predicted/joint_states',
             '/predicted/obstacle_state', '/safety_filter/barrier', '/nominal/accel',
             '/safety_filter/markers', '/diagnostics', '/robot_description')
-"""What the recorder keeps besides the obstacle topic."""
+"""What the recorder keeps besides the obstacle input topics."""
+#: The tracker's topic parameter of each input kind.
+TOPIC_PARAMETERS = {TRANSFORM: 'input_topics', POSE_ARRAY: 'pose_array_topics',
+                    MARKER_ARRAY: 'marker_array_topics'}
 
 
 def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
                    gamma: float | None = None, delay: float | None = None,
                    use_predictor: bool = True, method: str | None = None
-                   ) -> tuple[dict[str, dict[str, Any]], ObstacleRecording]:
-    """Return every node's parameters for a live run on ``bag``, and the bag's recording.
+                   ) -> tuple[dict[str, dict[str, Any]], ObstacleSamples]:
+    """Return every node's parameters for a live run on ``bag``, and the bag's obstacle samples.
+
+    The tracker takes the bag's obstacle inputs, as the offline replay does: every
+    TransformStamped, PoseArray and MarkerArray topic, each on the topic parameter of its
+    kind (the file's topics replaced; the radii kept); the recorder keeps them all.
 
     Args:
         bag: the obstacle recording to play (checked: a bad bag is refused here, before any
@@ -66,8 +75,9 @@ def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
     Raises:
         BadInputError: The bag, the parameter file or the result folder is unusable.
     """
-    recording = read_obstacle_recording(bag)
     values = load_parameter_file(params) if params is not None else default_parameters()
+    samples, _ = read_obstacles(bag)
+    topics = [spec.topic for spec in samples.inputs]
     if gamma is not None:
         values['safety_filter']['gamma'] = float(gamma)
     if delay is not None:
@@ -78,13 +88,15 @@ def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
     if not use_predictor:
         values['delay_predictor']['delay'] = 0.0
         values['safety_filter']['delay'] = 0.0
-    values['obstacle_tracker']['input_topics'] = [recording.topic]
+    for kind, name in TOPIC_PARAMETERS.items():  # [''] is "none of this kind"
+        values['obstacle_tracker'][name] = [spec.topic for spec in samples.inputs
+                                            if spec.kind == kind] or ['']
     values['bag_player']['bag'] = str(Path(bag).resolve())  # nodes run in their log folder
     if result is not None:
         result = Path(result).resolve()
         if result.exists():
             raise BadInputError(f'{result} exists already; choose another folder to record to')
-        values['bag_recorder'].update(output=str(result), topics=[recording.topic, *RECORDED])
+        values['bag_recorder'].update(output=str(result), topics=[*topics, *RECORDED])
         # The recorder subscribes only once it sees the player's publisher: wait for it too.
         values['bag_player']['min_subscribers'] = 2
     for node in NODES:  # an override the table refuses is refused here, not by a node
@@ -92,7 +104,7 @@ def run_parameters(bag: Path, result: Path | None, params: Path | None = None,
             problem = spec.check(values[node][spec.name])
             if problem:
                 raise BadInputError(f'{node}: {problem}')
-    return {node: values[node] for node in NODES}, recording
+    return {node: values[node] for node in NODES}, samples
 
 
 def number_argument(name: str, text: str, unit: str) -> float:
@@ -111,17 +123,20 @@ def number_argument(name: str, text: str, unit: str) -> float:
 
 
 def launch_parameter_file(share: Path, bag: str, gamma: str, record: str,
-                          folder: Path) -> tuple[Path, bool]:
+                          folder: Path, method: str = '') -> tuple[Path, bool]:
     """Write the parameter file of ``experiment.launch.py``'s arguments.
 
     Returns the file and whether the run is recorded.
 
     Args:
         share: the package's share folder (its ``config/experiment.yaml`` is the base).
-        bag: ``bag:=``, a rosbag2 folder or .mcap file ('' for the bundled walk_around).
+        bag: ``bag:=``, a rosbag2 folder or .mcap file ('' for the bundled walk_around):
+            any bag with TransformStamped, PoseArray or MarkerArray obstacle topics.
         gamma: ``gamma:=``, γ in 1/s ('' for the file's).
         record: ``record:=``, the folder to record to ('' for none).
         folder: where to write ``parameters.yaml``.
+        method: ``method:=``, the filter's safety layer ``cbf`` or ``ssm`` ('' for the
+            file's).
 
     Raises:
         BadInputError: An argument is unusable (one line naming it).
@@ -130,7 +145,7 @@ def launch_parameter_file(share: Path, bag: str, gamma: str, record: str,
     values, _ = run_parameters(
         bag_path, Path(record).expanduser() if record else None,
         share / 'config' / 'experiment.yaml',
-        number_argument('gamma', gamma, '1/s') if gamma else None)
+        number_argument('gamma', gamma, '1/s') if gamma else None, method=method or None)
     path = Path(folder) / 'parameters.yaml'
     write_parameter_file(path, values)
     return path, bool(record)

@@ -23,17 +23,19 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from rosbags.highlevel import AnyReader
 
-from cbf_safety.core.capsule_barrier import segment_point_distance
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask
+from cbf_safety.core.obstacle_inputs import TRANSFORM
+from cbf_safety.core.person_limbs import limb_segments
 from cbf_safety.core.supervisor import STATUSES
-from cbf_safety.experiment.bag_io import read_obstacle_recording
-from cbf_safety.experiment.closed_loop import ExperimentConfig
+from cbf_safety.experiment.bag_io import read_obstacle_recording, read_obstacles
+from cbf_safety.experiment.closed_loop import ExperimentConfig, arm_distances
+from cbf_safety.experiment.obstacle_samples import MAX_GAP_S
 from cbf_safety.experiment.parameters import experiment_config, write_parameter_file
 from cbf_safety.experiment.paths import bundled_bag, default_out
 from cbf_safety.experiment.statistics import spread
@@ -126,8 +128,8 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
     out = Path(out).resolve()  # the nodes run in their log folder: every path absolute
     result = out / 'result'
     executables = layout_executables(layout)
-    values, recording = run_parameters(bag, result, params, gamma, delay, use_predictor,
-                                       method)
+    values, samples = run_parameters(bag, result, params, gamma, delay, use_predictor,
+                                     method)
     out.mkdir(parents=True, exist_ok=True)
     param_file = out / 'parameters.yaml'
     write_parameter_file(param_file, values)
@@ -138,7 +140,7 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
           f'layout); logs in {out / "logs"}/', flush=True)
     with StopSignals() as stop:
         try:
-            _run_nodes(processes, executables, param_file, recording.duration_s + 60.0,
+            _run_nodes(processes, executables, param_file, samples.duration_s + 60.0,
                        startup_s, stop)
         finally:
             processes.stop_all()
@@ -149,10 +151,12 @@ def run_live(bag: Path, out: Path, params: Path | None, gamma: float | None,
               file=sys.stderr, flush=True)
         raise KeyboardInterrupt(stop.requested)
     config = experiment_config(values)
-    summary = summary_from_result_bag(result, config, recording.topic)
+    summary = summary_from_result_bag(result, config, [i.topic for i in samples.inputs])
     summary.update({'bag': str(Path(bag).resolve()), 'delay_s': config.delay_s,
                     'predictor': use_predictor, 'method': config.method,
                     'replay': 'realtime', 'layout': layout})
+    if not (len(samples.inputs) == 1 and samples.inputs[0].kind == TRANSFORM):
+        summary['obstacle_points'] = len(samples.point_names)  # as the offline replay's
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -223,29 +227,29 @@ def _stamp(header: Any) -> float:
 
 
 def summary_from_result_bag(folder: Path, config: ExperimentConfig,
-                            obstacle_topic: str) -> dict[str, Any]:
+                            obstacle_topics: Sequence[str]) -> dict[str, Any]:
     """Compute the summary.json keys from a recorded live run (as the replay defines them).
 
     Distances use ``/joint_states`` (the robot's actual, delayed position: its spheres and
-    link capsules) against the obstacle topic as played; path progress re-runs the line task on the
-    ``/predicted/joint_states`` the nominal node saw. Solve and step times are the maxima of
-    the filter's 10 Hz ``/diagnostics`` windows, which is all a live run reports.
+    link capsules) against the obstacle inputs as played (every point with its radius,
+    interpolated as the replay's ground truth, and the limbs when configured: the replay's
+    :func:`~cbf_safety.experiment.closed_loop.arm_distances`); path progress re-runs the
+    line task on the ``/predicted/joint_states`` the nominal node saw. Solve and step times
+    are the maxima of the filter's 10 Hz ``/diagnostics`` windows, which is all a live run
+    reports.
     """
-    joints, obstacle, predicted, diagnostics = [], [], [], []
+    joints, predicted, diagnostics = [], [], []
     barriers, commands, estimates = [], [], []
     with AnyReader([folder]) as reader:
         for connection, log_ns, raw in reader.messages():
             topic = connection.topic
-            if topic not in ('/joint_states', obstacle_topic, '/predicted/joint_states',
+            if topic not in ('/joint_states', '/predicted/joint_states',
                              '/safety_filter/barrier', '/joint_command', '/diagnostics',
                              '/obstacle/state'):
                 continue
             msg = reader.deserialize(raw, connection.msgtype)
             if topic == '/joint_states':
                 joints.append((_stamp(msg.header), np.array(msg.position, dtype=float)))
-            elif topic == obstacle_topic:
-                t = msg.transform.translation
-                obstacle.append((_stamp(msg.header), (t.x, t.y, t.z)))
             elif topic == '/predicted/joint_states':
                 predicted.append((_stamp(msg.header), np.array(msg.position, dtype=float),
                                   np.array(msg.velocity, dtype=float)))
@@ -258,12 +262,16 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
             else:
                 diagnostics.extend((_stamp(msg.header), {v.key: v.value for v in s.values})
                                    for s in msg.status if s.name == 'safety_filter')
-    if not joints or not obstacle or not commands or not estimates:
+    try:
+        samples, _ = read_obstacles(folder, list(obstacle_topics), config.input_radii)
+    except BadInputError:
+        samples = None
+    if not joints or samples is None or not commands or not estimates:
         raise BadInputError(f'{folder}: the live run recorded no joint states, obstacle, '
                             f'estimates or commands; see the logs next to it')
     # The run is the time the bag played: from the first obstacle estimate to the last
     # sample (before, the filter holds the robot, waiting for obstacle data).
-    start, end = estimates[0], float(obstacle[-1][0])
+    start, end = estimates[0], samples.last_s
     in_run = [kv for t, kv in diagnostics if start < t <= end + 0.1]
     counts = {name: sum(int(kv.get(f'{name}_cycles', 0)) for kv in in_run)
               for name in STATUSES}
@@ -273,36 +281,34 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
     finite = np.concatenate(finite) if finite else np.zeros(0)
     barrier_min = float(finite.min()) if finite.size else np.inf
     robot = config.robot()
-    radii = np.array([p.radius for p in robot.control_points]) + config.filter.obstacle_radius
     index = {p.name: j for j, p in enumerate(robot.control_points)}
     capsule_ends = np.array([[index[c.start], index[c.end]] for c in config.capsules],
                             dtype=int).reshape(-1, 2)
-    capsule_radii = (np.array([c.radius_m for c in config.capsules])
-                     + config.filter.obstacle_radius)
-    o_t = np.array([t for t, _ in obstacle])
-    o_p = np.array([p for _, p in obstacle])
+    # While the bag played: before, there is no obstacle position; after, none either.
+    during = [(t, q) for t, q in joints if samples.first_s <= t <= samples.last_s]
     task = LineTask(config.task, FLANGE_DOWN)
-    distances, deviation = [], []
+    distances_a, deviation = np.array([np.inf]), []
+    if during:
+        kinematics = [robot.positions(q) for _, q in during]
+        single = len(samples.point_names) == 1 and samples.inputs[0].kind == TRANSFORM
+        truth = samples.ground_truth(np.array([t for t, _ in during]),
+                                     np.inf if single else MAX_GAP_S)
+        segments, limb_radii = limb_segments(list(samples.point_names), config.limbs)
+        floor = config.filter.obstacle_radius
+        distances_a = arm_distances(
+            np.array([points for points, _ in kinematics]), truth,
+            np.array([p.radius for p in robot.control_points]),
+            np.maximum(samples.point_radii_m, floor), capsule_ends,
+            np.array([c.radius_m for c in config.capsules]), segments,
+            np.maximum(limb_radii, floor)).nearest()
+        deviation = [task.line_distance(flange) for _, flange in kinematics]
     zero = np.zeros(robot.n)
-    for t, q in joints:
-        if t < o_t[0] or t > o_t[-1]:
-            continue  # before the bag started or after it ended: no obstacle position
-        snap = robot.snapshot(q, zero)
-        p_obs = np.array([np.interp(t, o_t, o_p[:, i]) for i in range(3)])
-        nearest = float((np.linalg.norm(snap.positions - p_obs, axis=1) - radii).min())
-        if capsule_ends.size:  # the link capsules' surfaces too, as the replay's clearance
-            rho = segment_point_distance(snap.positions[capsule_ends[:, 0]],
-                                         snap.positions[capsule_ends[:, 1]], p_obs).distance
-            nearest = min(nearest, float((rho - capsule_radii).min()))
-        distances.append(nearest)
-        deviation.append(task.line_distance(snap.task_position))
     started = [p for p in predicted if start <= p[0] <= end + config.delay_s]
     for t, q, v in started:
         snap = robot.snapshot(q, v if v.shape == q.shape else zero)
         twist = snap.task_jacobian @ (v if v.shape == q.shape else zero)
         task.update(t, snap.task_position, snap.task_rotation, twist[:3], twist[3:])
     duration = float(end - start)
-    distances_a = np.asarray(distances) if distances else np.array([np.inf])
     return {
         'gamma': float(config.filter.gamma),
         'duration_s': duration,

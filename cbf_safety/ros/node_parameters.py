@@ -58,6 +58,8 @@ def parameter_descriptor(spec: ParameterSpec) -> ParameterDescriptor:
             notes.append(f'{what} <= {spec.high:g}')
     if kind is float or kind is list and spec.default and isinstance(spec.default[0], float):
         notes.append('finite')
+    if spec.choices:
+        notes.append(f'one of {", ".join(spec.choices)}')
     if spec.read_only:
         notes.append('read-only (set at start)')
     descriptor.additional_constraints = ', '.join(notes)

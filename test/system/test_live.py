@@ -88,3 +88,23 @@ def test_the_live_run_uses_the_callers_domain_and_refuses_a_bad_one(monkeypatch)
         monkeypatch.setenv('ROS_DOMAIN_ID', bad)
         with pytest.raises(BadInputError, match='ROS_DOMAIN_ID must be an integer in 0..232'):
             caller_domain()
+
+
+def test_a_body_trackers_bag_runs_live_as_it_does_offline(tmp_path, monkeypatch, capsys
+                                                          ) -> None:
+    """``replay --realtime`` on a PoseArray bag (a person's six keypoints on /poses, no Vicon
+    topic): the tracker takes /poses by itself, the person is kept clear of, and the live
+    summary agrees with the offline replay of the same bag (same tolerances as above)."""
+    from support.person import person_bag
+    bag = person_bag(tmp_path / 'person')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(private_domain()))
+    assert main(['replay', str(bag), '--realtime', '--out', str(tmp_path / 'live')]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    assert printed.endswith('(summary.json, result/)'), printed  # what the live run wrote
+    assert main(['replay', str(bag), '--out', str(tmp_path / 'offline')]) == 0
+    live, offline = (json.loads((tmp_path / run / 'summary.json').read_text())
+                     for run in ('live', 'offline'))
+    assert live['obstacle_points'] == offline['obstacle_points'] == 6
+    assert live['collision_samples'] == 0 and 0.0 < live['min_distance_m'] < 0.2
+    assert abs(live['min_distance_m'] - offline['min_distance_m']) <= 0.020
+    assert abs(live['path_progress'] - offline['path_progress']) <= 0.1

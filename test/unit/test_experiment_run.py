@@ -61,6 +61,22 @@ def test_no_arguments_run_the_bundled_bag_with_the_files_values(share, tmp_path)
     assert values['bag_player']['min_subscribers'] == 1
 
 
+def test_a_person_bag_goes_to_the_trackers_pose_array_input_and_method_to_the_filter(
+        share, tmp_path) -> None:
+    """bag:= a body tracker's PoseArray bag: the tracker takes /poses (and no Vicon topic),
+    the recorder keeps it; method:=ssm reaches the filter's own section."""
+    path, _ = launch_parameter_file(share, str(BAGS / 'person_hands_over'), '',
+                                    str(tmp_path / 'out'), tmp_path, 'ssm')
+    values = load_parameter_file(path)
+    tracker = values['obstacle_tracker']
+    assert tracker['pose_array_topics'] == ['/poses']
+    assert tracker['input_topics'] == [''] and tracker['marker_array_topics'] == ['']
+    assert values['bag_recorder']['topics'] == ['/poses', *RECORDED]
+    assert values['safety_filter']['method'] == 'ssm'
+    with pytest.raises(BadInputError, match="safety_filter: method"):
+        launch_parameter_file(share, '', '', '', tmp_path, 'fast')
+
+
 @pytest.mark.parametrize('bag, gamma, record, named', [
     ('', 'fast', '', "gamma:='fast' is not a number"),
     ('', 'nan', '', "gamma:='nan' is not a number"),
