@@ -47,3 +47,49 @@ def joint_path(t: float):
     q = Q0 + amp * np.sin(omega * t + phase)
     v = amp * omega * np.cos(omega * t + phase)
     return q, v, -amp * omega ** 2 * np.sin(omega * t + phase)
+
+
+def assert_rates_match_finite_differences(barrier, robot: RobotModel, obstacles_at) -> None:
+    """Check ḋ = d/dt d, d̈ = drift + gain·q̈ = d/dt ḋ and ḣ = d/dt h along ``joint_path``.
+
+    ``barrier`` has ``distance_rates`` and ``rows``; ``obstacles_at(t)`` is the ObstacleSet
+    at time t, s. Central differences with a 10 µs step.
+    """
+    def at(t: float):
+        q, v, _ = joint_path(t)
+        snap = robot.snapshot(q, v)
+        obstacles = obstacles_at(t)
+        return barrier.distance_rates(snap, obstacles), barrier.rows(snap, obstacles)
+    _, _, qdd = joint_path(0.0)
+    eps = 1e-5
+    (_, d_dot, gain, drift), rows = at(0.0)
+    (before, rows_before), (after, rows_after) = at(-eps), at(eps)
+    np.testing.assert_allclose((after[0] - before[0]) / (2 * eps), d_dot, rtol=0, atol=1e-8)
+    np.testing.assert_allclose((after[1] - before[1]) / (2 * eps), drift + gain @ qdd,
+                               rtol=0, atol=1e-7)
+    np.testing.assert_allclose((rows_after.h - rows_before.h) / (2 * eps), rows.hdot(qdd),
+                               rtol=0, atol=1e-7)
+
+
+def assert_gain_matches_second_differences(barrier, robot: RobotModel, obstacles_at) -> None:
+    """Check d̈ = drift + gain·q̈ from second differences of d alone (no analytic rate).
+
+    Along q(t) = q0 + q̇0 t + ½q̈t², and the gain's column i as the change of that d̈ with
+    q̈_i (a unit step each way; d̈ is affine in q̈, so the step's size does not matter).
+    """
+    v0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.2])
+    qdd0 = np.array([1.0, -0.5, 0.8, -1.2, 0.6, 0.3])
+    eps = 1e-4
+
+    def second_difference(qdd: np.ndarray) -> np.ndarray:
+        d = [barrier.distance_rates(robot.snapshot(Q0 + v0 * t + 0.5 * qdd * t * t,
+                                                   v0 + qdd * t), obstacles_at(t))[0]
+             for t in (-eps, 0.0, eps)]
+        return (d[2] - 2.0 * d[1] + d[0]) / eps ** 2
+    _, _, gain, drift = barrier.distance_rates(robot.snapshot(Q0, v0), obstacles_at(0.0))
+    np.testing.assert_allclose(second_difference(qdd0), drift + gain @ qdd0, rtol=0, atol=1e-5)
+    for i in range(6):
+        dq = np.zeros(6)
+        dq[i] = 1.0
+        column = (second_difference(qdd0 + dq) - second_difference(qdd0 - dq)) / 2.0
+        np.testing.assert_allclose(column, gain[:, i], rtol=0, atol=1e-5)

@@ -17,8 +17,9 @@ from cbf_safety.core import (ArmBarrier, ArmSafetyFilter, ArmSafetyFilterConfig,
                              CapsuleBarrier, ConfigError, ObstacleBarrier, ObstacleSet,
                              RobotModel)
 from cbf_safety.core.capsule_barrier import segment_point_distance, segment_segment_distance
-from support.capsule_arm import (CAPSULES, POINTS, Q0, capsule_arm, dense_distance,
-                                 joint_path, parabola)
+from support.capsule_arm import (CAPSULES, POINTS, Q0, assert_gain_matches_second_differences,
+                                 assert_rates_match_finite_differences, capsule_arm,
+                                 dense_distance, joint_path, parabola)
 
 CONFIG = ArmSafetyFilterConfig()
 
@@ -232,23 +233,9 @@ def test_capsule_rates_on_the_arm_match_finite_differences(robot, capsules) -> N
     both clipped ends; and ḣ = lf + lg·q̈ = d/dt h.
     """
     points = _obstacles_around(robot, Q0)
-
-    def at(t: float):
-        q, v, _ = joint_path(t)
-        snap = robot.snapshot(q, v)
-        obstacles = _obstacles(points, t)
-        return capsules.distance_rates(snap, obstacles), capsules.rows(snap, obstacles)
-    q, _, qdd = joint_path(0.0)
-    s = _regions(robot, capsules, q, points)
+    s = _regions(robot, capsules, joint_path(0.0)[0], points)
     assert np.any((s > 0.05) & (s < 0.95)) and np.any(s == 0.0) and np.any(s == 1.0)
-    eps = 1e-5
-    (d, d_dot, gain, drift), rows = at(0.0)
-    (before, rows_before), (after, rows_after) = at(-eps), at(eps)
-    np.testing.assert_allclose((after[0] - before[0]) / (2 * eps), d_dot, rtol=0, atol=1e-8)
-    np.testing.assert_allclose((after[1] - before[1]) / (2 * eps), drift + gain @ qdd,
-                               rtol=0, atol=1e-7)
-    np.testing.assert_allclose((rows_after.h - rows_before.h) / (2 * eps), rows.hdot(qdd),
-                               rtol=0, atol=1e-7)
+    assert_rates_match_finite_differences(capsules, robot, lambda t: _obstacles(points, t))
 
 
 def test_the_gain_matches_finite_differences_in_qdd(robot, capsules) -> None:
@@ -256,23 +243,7 @@ def test_the_gain_matches_finite_differences_in_qdd(robot, capsules) -> None:
     it is drift + gain·q̈, and its change with each q̈_i is the gain's column i.
     """
     points = _obstacles_around(robot, Q0)
-    v0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.2])
-    qdd0 = np.array([1.0, -0.5, 0.8, -1.2, 0.6, 0.3])
-    eps = 1e-4
-
-    def second_difference(qdd: np.ndarray) -> np.ndarray:
-        d = [capsules.distance_rates(robot.snapshot(Q0 + v0 * t + 0.5 * qdd * t * t,
-                                                    v0 + qdd * t), _obstacles(points, t))[0]
-             for t in (-eps, 0.0, eps)]
-        return (d[2] - 2.0 * d[1] + d[0]) / eps ** 2
-    _, _, gain, drift = capsules.distance_rates(robot.snapshot(Q0, v0), _obstacles(points, 0.0))
-    np.testing.assert_allclose(second_difference(qdd0), drift + gain @ qdd0, rtol=0, atol=1e-5)
-    step = 1.0
-    for i in range(6):
-        dq = np.zeros(6)
-        dq[i] = step
-        column = (second_difference(qdd0 + dq) - second_difference(qdd0 - dq)) / (2 * step)
-        np.testing.assert_allclose(column, gain[:, i], rtol=0, atol=1e-5)
+    assert_gain_matches_second_differences(capsules, robot, lambda t: _obstacles(points, t))
 
 
 def test_a_capsule_from_a_point_to_itself_is_the_sphere_of_the_obstacle_barrier(robot) -> None:

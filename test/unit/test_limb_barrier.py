@@ -19,8 +19,9 @@ from cbf_safety.core import (ArmBarrier, ArmSafetyFilter, ArmSafetyFilterConfig,
                              ObstacleSet, RobotModel)
 from cbf_safety.core.capsule_barrier import segment_point_distance, segment_segment_distance
 from cbf_safety.core.limb_barrier import INACTIVE_DISTANCE_M
-from support.capsule_arm import (CAPSULES, POINTS, Q0, capsule_arm, dense_distance,
-                                 joint_path, parabola)
+from support.capsule_arm import (CAPSULES, POINTS, Q0, assert_gain_matches_second_differences,
+                                 assert_rates_match_finite_differences, capsule_arm,
+                                 dense_distance, joint_path, parabola)
 
 CONFIG = ArmSafetyFilterConfig()
 #: How far h may dip below 0 at Δt = 8 ms, m (see test_cell_barriers.DIP_M).
@@ -144,21 +145,7 @@ def test_the_rates_on_the_arm_match_finite_differences(robot, limbs) -> None:
     assert np.any((spheres > 0.05) & (spheres < 0.95)) and np.any(spheres[real] == 0.0)
     free = ((s > 0) & (s < 1)).astype(int) + ((t > 0) & (t < 1))
     assert set(free[real].ravel()) == {0, 1, 2}, free
-
-    def at(time: float):
-        q, v, _ = joint_path(time)
-        snap = robot.snapshot(q, v)
-        obstacles = _obstacles(points, time)
-        return limbs.distance_rates(snap, obstacles), limbs.rows(snap, obstacles)
-    _, _, qdd = joint_path(0.0)
-    eps = 1e-5
-    (d, d_dot, gain, drift), rows = at(0.0)
-    (before, rows_before), (after, rows_after) = at(-eps), at(eps)
-    np.testing.assert_allclose((after[0] - before[0]) / (2 * eps), d_dot, rtol=0, atol=1e-8)
-    np.testing.assert_allclose((after[1] - before[1]) / (2 * eps), drift + gain @ qdd,
-                               rtol=0, atol=1e-7)
-    np.testing.assert_allclose((rows_after.h - rows_before.h) / (2 * eps), rows.hdot(qdd),
-                               rtol=0, atol=1e-7)
+    assert_rates_match_finite_differences(limbs, robot, lambda t: _obstacles(points, t))
 
 
 def test_the_gain_matches_finite_differences_in_qdd(robot, limbs) -> None:
@@ -166,22 +153,7 @@ def test_the_gain_matches_finite_differences_in_qdd(robot, limbs) -> None:
     it is drift + gain·q̈, and its change with each q̈_i is the gain's column i.
     """
     points = _keypoints(robot)
-    v0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.2])
-    qdd0 = np.array([1.0, -0.5, 0.8, -1.2, 0.6, 0.3])
-    eps = 1e-4
-
-    def second_difference(qdd: np.ndarray) -> np.ndarray:
-        d = [limbs.distance_rates(robot.snapshot(Q0 + v0 * t + 0.5 * qdd * t * t,
-                                                 v0 + qdd * t), _obstacles(points, t))[0]
-             for t in (-eps, 0.0, eps)]
-        return (d[2] - 2.0 * d[1] + d[0]) / eps ** 2
-    _, _, gain, drift = limbs.distance_rates(robot.snapshot(Q0, v0), _obstacles(points, 0.0))
-    np.testing.assert_allclose(second_difference(qdd0), drift + gain @ qdd0, rtol=0, atol=1e-5)
-    for i in range(6):
-        dq = np.zeros(6)
-        dq[i] = 1.0
-        column = (second_difference(qdd0 + dq) - second_difference(qdd0 - dq)) / 2.0
-        np.testing.assert_allclose(column, gain[:, i], rtol=0, atol=1e-5)
+    assert_gain_matches_second_differences(limbs, robot, lambda t: _obstacles(points, t))
 
 
 def test_a_limb_from_a_point_to_itself_is_the_point_barriers_sphere(robot, limbs) -> None:
