@@ -158,7 +158,11 @@ def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_n
     assert nobody[np.argmax(nobody == 1.0):].min() == 1.0, 'slowed with nobody there'
     stopped = s == 0.0
     assert stopped[(s_t > ENTERS_S) & (s_t < LEAVES_S)].any(), 'no protective stop'
-    assert s[s_t > LEAVES_S + 0.5].max() == 1.0, 'not back to full speed after they left'
+    reports = diagnostics_of(run.diagnostics, 'safety_filter')
+    # The filter's own words for the time after they left (the clock of the receive times).
+    said_after = sorted({r['message'] for r in reports if r['received'] + offset > LEAVES_S})
+    assert s[s_t > LEAVES_S + 0.5].max() == 1.0, f'not back to full speed after they left: ' \
+        f'{said_after}'
 
     # Once the scale has been 0 for T_r + T_s (0.37 s at the default limits), the arm is at
     # rest (a mean flange speed under 5 mm/s) for as long as it stays 0.
@@ -173,7 +177,6 @@ def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_n
         inside = (t > first + settle) & (t < last)
         assert inside.any() and speed[inside].mean() < 0.005, (first, last, speed[inside])
     assert speed[t > LEAVES_S + 0.5].max() > 0.1, 'the arm did not resume after the person left'
-    reports = diagnostics_of(run.diagnostics, 'safety_filter')
     stops = sum(int(r.get('protective_stop_cycles', 0)) for r in reports)
     assert stops > 0, 'the filter never braked for SSM itself'  # it does, task or not
     print(f'\nSSM live ({task} task): {len(held)} protective stop(s) of '
