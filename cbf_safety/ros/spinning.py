@@ -7,7 +7,7 @@ import os
 import signal
 import sys
 import tempfile
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Iterator, Sequence
 
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
@@ -159,17 +159,34 @@ class ShutdownRequest:
         return request
 
 
-def create_node(factory: Callable[[], Node], name: str) -> Node | None:
+def create_node(node_class: type[Node], name: str) -> Node | None:
     """Build a node; on a start-up problem log one line and return None (no traceback).
 
     A start-up problem is a refused parameter, a URDF that does not load, an unknown frame,
     an unreadable bag: :class:`CbfSafetyError` or ``ValueError`` raised while constructing.
+    A node refused after ``Node.__init__`` already holds its rcl node (and publishers,
+    timers): it is destroyed here, at once. Left to the garbage collector, it was destroyed
+    at interpreter exit, after the context's shutdown, and 1 of about 50 refused starts then
+    never exited (9 refusals starting at once on one domain).
     """
+    node = node_class.__new__(node_class)
     try:
-        return factory()
-    except (CbfSafetyError, ValueError) as err:
+        node.__init__()
+    except BaseException as err:
+        _destroy_partial(node)
+        if not isinstance(err, (CbfSafetyError, ValueError)):
+            raise
         rclpy.logging.get_logger(name).fatal(one_line(err))
         return None
+    return node
+
+
+def _destroy_partial(node: Node) -> None:
+    """Destroy a node whose constructor raised, if ``Node.__init__`` got as far as its rcl node."""
+    if getattr(node, '_type_description_service', None) is None:
+        return  # raised before (or inside) Node.__init__: rclpy cleaned up what it made
+    with contextlib.suppress(Exception):
+        node.destroy_node()
 
 
 EXECUTORS = ('events', 'single')

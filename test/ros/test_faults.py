@@ -97,9 +97,10 @@ def start_pipeline(processes: NodeProcesses, probe: RosProbe, layout: str = 'sep
 def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path, layout):
     """A 2.5 s pause of the mocap stream: stop within limits, hold, WARN stale, resume.
 
-    The bag is walk_around 5-7 s (the box comes within 0.14 m of the line) and 9.5-11.8 s
-    (far again, then held still there for 3 s more), stamps kept, so the player pauses 2.5 s
-    in between. After
+    The bag is walk_around 3.5-7 s (the box comes within 0.14 m of the line at the end; the
+    robot is at the task's speed by then, on a loaded machine too) and 9.5-11.8 s (far again,
+    then held still there for 3 s more), stamps kept, so the player pauses 2.5 s in between.
+    After
     ``obstacle_timeout`` the filter brakes (|q̈| within its limit) to rest and holds the
     position; its /diagnostics say WARN "stale: obstacle estimate ... old". With fresh data
     it is back to optimal and the robot moves again, returning to the task's speed gradually
@@ -109,7 +110,7 @@ def test_obstacle_data_gap_brakes_within_limits_holds_and_resumes(ros, tmp_path,
     control-point sphere touches the obstacle while it is seen.
     """
     processes, probe = ros
-    bag = write_pieces(tmp_path / 'gap', [(5.0, 7.0), (9.5, 11.8)], hold=(11.2, 11.8, 3.0))
+    bag = write_pieces(tmp_path / 'gap', [(3.5, 7.0), (9.5, 11.8)], hold=(11.2, 11.8, 3.0))
     run = start_pipeline(processes, probe, layout)
     player = processes.start('bag_player', f'bag:={bag}')
     assert probe.spin_until(lambda: player.poll() is not None, 60.0), processes.log('bag_player')

@@ -161,8 +161,11 @@ def test_ssm_live_stops_the_arm_while_the_person_is_near_and_lets_it_work_when_n
     reports = diagnostics_of(run.diagnostics, 'safety_filter')
     # The filter's own words for the time after they left (the clock of the receive times).
     said_after = sorted({r['message'] for r in reports if r['received'] + offset > LEAVES_S})
+    # How late the keypoints came, beyond the quickest (a loaded machine's player and probe).
+    late_s = np.array([t - stamp_s(m) for t, m in poses])
+    late_s -= late_s.min()
     assert s[s_t > LEAVES_S + 0.5].max() == 1.0, f'not back to full speed after they left: ' \
-        f'{said_after}'
+        f'{said_after}; keypoints up to {late_s.max():.3f} s late'
 
     # Once the scale has been 0 for T_r + T_s (0.37 s at the default limits), the arm is at
     # rest (a mean flange speed under 5 mm/s) for as long as it stays 0.

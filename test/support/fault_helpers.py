@@ -180,7 +180,10 @@ def assert_brakes_and_holds(received: np.ndarray, q: np.ndarray, v: np.ndarray,
     """
     before = (received > lost - 0.5) & (received <= lost)
     speed = float(np.abs(v[before]).max())
-    assert speed > 0.05, 'the robot was not moving when the data stopped'
+    moved = received[np.any(v != 0.0, axis=1) & (received <= lost)]
+    assert speed > 0.05, (f'the robot was not moving when the data stopped: |q̇| at most '
+                          f'{speed:.3f} rad/s in the 0.5 s before, first moved '
+                          f'{lost - moved[0] if moved.size else float("nan"):.2f} s before')
     first = rest_after(received, v, lost)
     stop_s = float(received[first] - lost)
     assert stop_s < TIMEOUT_S + speed / ACCEL_LIMIT + LATENCY_S, stop_s

@@ -106,5 +106,7 @@ def test_a_body_trackers_bag_runs_live_as_it_does_offline(tmp_path, monkeypatch,
                      for run in ('live', 'offline'))
     assert live['obstacle_points'] == offline['obstacle_points'] == 6
     assert live['collision_samples'] == 0 and 0.0 < live['min_distance_m'] < 0.2
-    assert abs(live['min_distance_m'] - offline['min_distance_m']) <= 0.020
-    assert abs(live['path_progress'] - offline['path_progress']) <= 0.1
+    said = {key: (live[key], offline[key]) for key in
+            ('min_distance_m', 'path_progress', 'fallback_cycles', 'cycles', 'duration_s')}
+    assert abs(live['min_distance_m'] - offline['min_distance_m']) <= 0.020, said
+    assert abs(live['path_progress'] - offline['path_progress']) <= 0.1, said
