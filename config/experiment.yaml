@@ -72,11 +72,13 @@ safety_filter:
     joint_target_damping: 10.0    # [1/s]
     controller_topic: forward_position_controller/commands  # ros2_control, '' for none
     controller_joints: ['']   # the controller's joint order; [''] = the URDF's
+    realtime_priority: 50     # SCHED_FIFO of the process; 0 = the ordinary scheduler
 
 robot_driver_sim:
   ros__parameters:
     rate: 125.0               # [Hz] of /joint_states
     initial_positions: [-0.463648, 0.414274, -0.544415, 0.0, -0.612107, 0.463648]  # [rad]
+    realtime_priority: 50     # SCHED_FIFO of the process; 0 = the ordinary scheduler
 
 bag_player:
   ros__parameters:

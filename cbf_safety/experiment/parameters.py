@@ -130,6 +130,10 @@ clearance the barrier keeps at any speed of the experiment (the default 0.25 s: 
 delay predictor extrapolates an obstacle at most max(0.5, τ + 0.25) s ahead, so a longer
 timeout would also outlive the prediction it guards."""
 
+REALTIME_PRIORITY = 50
+"""``realtime_priority`` of ``safety_filter`` and ``robot_driver_sim``: ``SCHED_FIFO`` 50, the
+default of ros2_control's controller manager (see :mod:`cbf_safety.ros.scheduling`)."""
+
 NO_LIMB = -1
 """``limb_starts``/``limb_ends`` of ``[-1]``: no limbs (ROS cannot declare an empty array
 without a type, so the default is this one-element list; ``capsule_starts`` uses
@@ -293,12 +297,23 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('controller_joints', [''],
                       "URDF joint names in the controller's order (its 'joints' parameter); "
                       "[''] for the URDF's order", read_only=True),
+
+        ParameterSpec('realtime_priority', REALTIME_PRIORITY,
+                      "SCHED_FIFO priority of this node's process (every thread), so that "
+                      "other programs' load cannot starve its cycle; 0 for the ordinary "
+                      'scheduler (a refused one runs so, with a warning)', 0, 98,
+                      read_only=True),
     ),
     'robot_driver_sim': (
         ParameterSpec('rate', 125.0, 'joint_states publishing rate [Hz]', 1.0, 2000.0,
                       read_only=True),
         ParameterSpec('initial_positions', list(START_POSITIONS),
                       'joint positions before the first command [rad]', -10.0, 10.0,
+                      read_only=True),
+        ParameterSpec('realtime_priority', REALTIME_PRIORITY,
+                      "SCHED_FIFO priority of this node's process (every thread), so that "
+                      "other programs' load cannot starve its cycle; 0 for the ordinary "
+                      'scheduler (a refused one runs so, with a warning)', 0, 98,
                       read_only=True),
     ),
     'bag_player': (

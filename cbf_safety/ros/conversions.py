@@ -7,7 +7,7 @@ of the header stamps; positions are in :data:`~cbf_safety.ros.interface.WORLD_FR
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from builtin_interfaces.msg import Duration as DurationMsg
@@ -20,6 +20,9 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from cbf_safety.core.obstacle_states import ObstacleStates
 from cbf_safety.ros.interface import WORLD_FRAME
+
+if TYPE_CHECKING:
+    from cbf_safety.ros.spinning import CbfNode
 
 
 def stamp_to_s(stamp: TimeMsg) -> float:
@@ -89,13 +92,13 @@ def joint_arrays(msg: JointState, names: list[str]) -> tuple[np.ndarray, np.ndar
     return position, velocity
 
 
-def joint_arrays_or_warn(node: Node, msg: JointState, names: list[str], topic: str
+def joint_arrays_or_warn(node: CbfNode, msg: JointState, names: list[str], topic: str
                          ) -> tuple[np.ndarray, np.ndarray] | None:
     """Return :func:`joint_arrays` of ``msg``, or None after a throttled warning naming why."""
     try:
         return joint_arrays(msg, names)
     except ValueError as err:
-        node.get_logger().warn(f'{topic} ignored: {err}', throttle_duration_sec=5.0)
+        node.log_throttled(5.0, 'warn', f'{topic} ignored: {err}')
         return None
 
 

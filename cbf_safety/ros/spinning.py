@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import sys
 import tempfile
+import time
 from typing import Any, Iterator, Sequence
 
 import rclpy
@@ -32,6 +34,33 @@ class CbfNode(Node):
     best-effort ``/joint_states``, may be the incompatible one; dropping theirs measured no
     gain).
     """
+
+    def log_throttled(self, period_s: float, level: str, message: str) -> None:
+        """Log at ``level`` at most once per ``period_s`` s from the calling line.
+
+        ``level`` is ``'info'``, ``'warn'`` or ``'error'``: rclpy's ``throttle_duration_sec``,
+        cheaply.
+
+        rclpy's own throttle finds its call site with ``inspect`` on every call, reading the
+        source file, also when it then logs nothing: 392 µs per suppressed call measured here,
+        close to the safety filter's whole step (about 500 µs), in every cycle that is not
+        optimal, i.e. when the machine is already short of time. Here the site is the
+        caller's code object and line (``sys._getframe``), the clock the monotonic one.
+        """
+        caller = sys._getframe(1)
+        site = (caller.f_code, caller.f_lineno)
+        now = time.monotonic()
+        due = self.__dict__.setdefault('_log_due', {})
+        if now < due.get(site, -math.inf):
+            return
+        due[site] = now + period_s
+        # One line per severity: rclpy refuses a line that logs at another one than before.
+        if level == 'error':
+            self.get_logger().error(message)
+        elif level == 'warn':
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().info(message)
 
     def create_publisher(self, *args: Any, event_callbacks: Any = None, **kwargs: Any) -> Any:
         """Create a publisher (``Node.create_publisher``) without default event handlers."""

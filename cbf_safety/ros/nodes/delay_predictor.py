@@ -85,9 +85,8 @@ class DelayPredictorNode(CbfNode):
         except ValueError:
             # A stamp that does not advance: the command source restarted (or sim time
             # jumped back). The old history says nothing about the new stream.
-            self.get_logger().warn(f'{self.command_sub.topic_name} stamps went backwards; '
-                                   'history restarted',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.command_sub.topic_name} stamps went '
+                               'backwards; history restarted')
             self.predictor.reset()
             self.predictor.record_command(stamp, q, v)
 
@@ -106,8 +105,7 @@ class DelayPredictorNode(CbfNode):
         try:
             states = obstacle_states(msg)
         except ValueError as err:
-            self.get_logger().warn(f'{self.obstacle_sub.topic_name} ignored: {err}',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.obstacle_sub.topic_name} ignored: {err}')
             return
         target = now_s(self) + self.delay
         if not math.isfinite(target):

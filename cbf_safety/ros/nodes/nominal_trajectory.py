@@ -83,8 +83,8 @@ class NominalTrajectoryNode(CbfNode):
             return 1.0
         newest = self._scales[-1][0]
         if now_s(self) - newest > interface.SPEED_SCALE_TIMEOUT_S:
-            self.get_logger().warn(f'{self.scale_sub.topic_name} silent: stopping the task',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn',
+                               f'{self.scale_sub.topic_name} silent: stopping the task')
             return 0.0
         return min(s for t, s in self._scales if t >= newest - SCALE_WINDOW_S)
 

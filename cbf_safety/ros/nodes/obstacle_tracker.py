@@ -210,8 +210,8 @@ class ObstacleTrackerNode(CbfNode):
 
     def _wrong_frame(self, spec: ObstacleInput, frame: str) -> tuple[float, list[Sample]]:
         self.wrong_frame += 1
-        self.get_logger().warn(f'{spec.name}: sample in frame {frame!r}, expected '
-                               f'{WORLD_FRAME!r}; dropped', throttle_duration_sec=5.0)
+        self.log_throttled(5.0, 'warn', f'{spec.name}: sample in frame {frame!r}, expected '
+                                        f'{WORLD_FRAME!r}; dropped')
         return math.nan, []
 
     def _on_message(self, spec: ObstacleInput, msg: Any) -> None:
@@ -228,8 +228,7 @@ class ObstacleTrackerNode(CbfNode):
             reported |= self.tracker.reported
             if reason is not None:
                 what = 'kept as a candidate' if self.tracker.reported else 'rejected'
-                self.get_logger().warn(f'{name}: sample {what} ({reason})',
-                                       throttle_duration_sec=2.0)
+                self.log_throttled(2.0, 'warn', f'{name}: sample {what} ({reason})')
         self._note_conflicts(spec, now)
         nobody = spec.kind != TRANSFORM and not samples
         if not (reported or nobody):
@@ -237,10 +236,9 @@ class ObstacleTrackerNode(CbfNode):
         silent = self.monitor.silent(now, self.tracker.config.stale_timeout_s)
         if silent:
             self.silent_skips += 1
-            self.get_logger().warn(f'not publishing: no message from '
-                                   f'{", ".join(self.topics[n] for n in silent)} for '
-                                   f'{self.tracker.config.stale_timeout_s:g} s',
-                                   throttle_duration_sec=2.0)
+            self.log_throttled(2.0, 'warn', f'not publishing: no message from '
+                                            f'{", ".join(self.topics[n] for n in silent)} for '
+                                            f'{self.tracker.config.stale_timeout_s:g} s')
             return
         report = self.tracker.report(now)
         if report.names or nobody:  # else the sample itself was already stale

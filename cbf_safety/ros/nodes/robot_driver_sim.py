@@ -67,6 +67,7 @@ from cbf_safety.ros.conversions import (diagnostic_array, joint_arrays_or_warn, 
 from cbf_safety.ros.interface import LATCHED_QOS, STATE_QOS
 from cbf_safety.ros.node_parameters import NodeParameters
 from cbf_safety.ros.robot_description import load_robot, urdf_text
+from cbf_safety.ros.scheduling import realtime_or_warn
 from cbf_safety.ros.spinning import CbfNode, spin_node
 
 NODE = 'robot_driver_sim'
@@ -177,11 +178,13 @@ class RobotDriverSimNode(CbfNode):
         self.command_sub = self.create_subscription(JointState, interface.JOINT_COMMAND,
                                                     self._on_command, STATE_QOS)
         self.command_topic = self.command_sub.topic_name
+        scheduling = realtime_or_warn(self, int(self.params['realtime_priority']))
         self.create_timer(self.period, self._publish_state)
         self.create_timer(CHECK_PERIOD_S, self._on_check)
         self.get_logger().info(f'{robot.n} joints, delay {self.robot.delay_s:g} s, '
                                f'{self.state_pub.topic_name} at {self.params["rate"]:g} Hz, '
-                               'commands checked against the URDF velocity limits')
+                               'commands checked against the URDF velocity limits, '
+                               f'scheduling {scheduling}')
 
     # ------------------------------------------------------------------ commands
 
@@ -266,8 +269,8 @@ class RobotDriverSimNode(CbfNode):
         if need:
             self.refused += 1
             self.resume_needs = need
-            self.get_logger().warn(f'protective stop: {self.refused} command(s) refused; '
-                                   f'resuming needs {need}', throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'protective stop: {self.refused} command(s) refused; '
+                                            f'resuming needs {need}')
             return
         self.robot = robot
         self.check.reset()
@@ -292,7 +295,7 @@ class RobotDriverSimNode(CbfNode):
         try:
             q, v = self.robot.state(now)
         except ValueError as err:
-            self.get_logger().error(str(err), throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'error', str(err))
             return
         self.last_q = q
         self.state_pub.publish(joint_state_msg(now, self.joint_names, q, v))

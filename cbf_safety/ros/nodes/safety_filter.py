@@ -83,6 +83,7 @@ from cbf_safety.ros.interface import STATE_QOS
 from cbf_safety.ros.markers import barrier_color, capsule_markers, sphere_marker
 from cbf_safety.ros.node_parameters import NodeParameters
 from cbf_safety.ros.robot_description import load_robot
+from cbf_safety.ros.scheduling import realtime_or_warn
 from cbf_safety.ros.spinning import CbfNode, spin_node
 
 NODE = 'safety_filter'
@@ -231,6 +232,7 @@ class SafetyFilterNode(CbfNode):
             self.nominal_sub = self.create_subscription(
                 Float64MultiArray, interface.NOMINAL_JOINT_POSITIONS, self._on_joint_positions,
                 STATE_QOS)
+        self.scheduling = realtime_or_warn(self, int(values['realtime_priority']))
         self.create_timer(self.period, self._cycle)
         self.create_timer(PUBLISHER_CHECK_PERIOD_S, self._count_publishers)
         layer = (f'gamma {self.filter.config.gamma:g} 1/s' if monitor is None else
@@ -241,7 +243,7 @@ class SafetyFilterNode(CbfNode):
             f'control points {", ".join(self.point_names)}'
             + (f', capsules {", ".join(c.name for c in links)}' if links else '')
             + (', limbs ' + ', '.join(f'{limb.start}-{limb.end}' for limb in self.limbs)
-               if self.limbs else ''))
+               if self.limbs else '') + f', scheduling {self.scheduling}')
 
     def _write_journal(self, record: dict[str, Any]) -> None:
         """Write one input or cycle, with the node-clock time it arrived (``received``, s)."""
@@ -308,8 +310,7 @@ class SafetyFilterNode(CbfNode):
         try:
             states = obstacle_states(msg)
         except ValueError as err:
-            self.get_logger().warn(f'{self.obstacles_sub.topic_name} ignored: {err}',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.obstacles_sub.topic_name} ignored: {err}')
             return
         self.supervisor.on_obstacles(states)
         self._prediction_key = motion_key(msg)
@@ -359,8 +360,8 @@ class SafetyFilterNode(CbfNode):
         try:
             self.supervisor.on_joint_target(t + self.delay, positions, velocities)
         except CbfSafetyError as err:
-            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: {one_line(err)}',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn',
+                               f'{self.nominal_sub.topic_name} ignored: {one_line(err)}')
 
     def _on_joint_trajectory(self, msg: JointTrajectory) -> None:
         if not msg.points:
@@ -370,17 +371,16 @@ class SafetyFilterNode(CbfNode):
             index = [list(msg.joint_names).index(name) for name in self.joint_names]
         except ValueError:
             missing = [n for n in self.joint_names if n not in msg.joint_names]
-            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: joint(s) '
-                                   f'{", ".join(missing)} missing', throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.nominal_sub.topic_name} ignored: joint(s) '
+                                            f'{", ".join(missing)} missing')
             return
         positions = np.asarray(point.positions, dtype=float)
         velocities = np.asarray(point.velocities, dtype=float)
         if positions.size != len(msg.joint_names) or velocities.size not in (
                 0, len(msg.joint_names)):
-            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: '
-                                   f'{positions.size} positions, {velocities.size} velocities '
-                                   f'for {len(msg.joint_names)} joints',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.nominal_sub.topic_name} ignored: '
+                               f'{positions.size} positions, {velocities.size} velocities '
+                               f'for {len(msg.joint_names)} joints')
             return
         self._on_joint_target(msg.header.stamp, positions[index],
                               velocities[index] if velocities.size else None)
@@ -388,9 +388,8 @@ class SafetyFilterNode(CbfNode):
     def _on_joint_positions(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)
         if data.size != len(self.joint_names):
-            self.get_logger().warn(f'{self.nominal_sub.topic_name} ignored: {data.size} '
-                                   f'values for {len(self.joint_names)} joints',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'warn', f'{self.nominal_sub.topic_name} ignored: {data.size} '
+                                            f'values for {len(self.joint_names)} joints')
             return
         urdf_order = np.empty_like(data)
         urdf_order[self.controller_order] = data  # given in the controller's joint order
@@ -429,8 +428,7 @@ class SafetyFilterNode(CbfNode):
         self._report.add(decision)
         command = decision.command
         if command is None:
-            self.get_logger().info(f'waiting for {self.plan_sub.topic_name}',
-                                   throttle_duration_sec=5.0)
+            self.log_throttled(5.0, 'info', f'waiting for {self.plan_sub.topic_name}')
             self._maybe_report(now)
             return
         used = decision.obstacles
@@ -461,13 +459,12 @@ class SafetyFilterNode(CbfNode):
         status = decision.status
         if decision.reanchored:
             self.get_logger().warn('command chain re-anchored to the measured robot state')
-        # One call site per severity: rclpy refuses a throttled site changing severity.
         if status != 'optimal' and STATUS_LEVELS[status] == 2:
-            self.get_logger().error(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+            self.log_throttled(1.0, 'error', f'{status}: {decision.reason}')
         elif status != 'optimal':
-            self.get_logger().warn(f'{status}: {decision.reason}', throttle_duration_sec=1.0)
+            self.log_throttled(1.0, 'warn', f'{status}: {decision.reason}')
         elif self.last_status not in ('', 'optimal'):
-            self.get_logger().info('back to optimal QP solutions', throttle_duration_sec=1.0)
+            self.log_throttled(1.0, 'info', 'back to optimal QP solutions')
         self.last_status = status
         self._maybe_report(now)
 
@@ -493,6 +490,7 @@ class SafetyFilterNode(CbfNode):
             'reanchored': report.reanchored,
             'command_publishers': self.supervisor.command_publishers,
             'qp_solver': self.filter.qp.solver,
+            'scheduling': self.scheduling,
         }
         for name in STATUSES:
             values[f'{name}_cycles'] = report.counts.get(name, 0)

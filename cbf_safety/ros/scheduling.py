@@ -1,0 +1,83 @@
+"""Real-time scheduling of a node's process, so that other programs cannot starve its cycle.
+
+A control cycle is only as safe as its timing: the safety filter's QP (eq. (18)) keeps
+ḣ ≥ −γh only in the cycles it runs. Under the ordinary scheduler a busy machine can take the
+CPU away from it. Measured here with the person bag through the ``pipeline`` process while
+nine other node processes kept starting: the filter's timer and the simulated robot's fell
+0.7-1.8 s behind, the arm could not evade the reaching hand, and its spheres went 56-119 mm
+into the hand in three of three runs; with the process on ``SCHED_FIFO`` 50 under the same
+load, commands at most 53 ms apart and the hand kept 34 mm clear. So the nodes whose timers
+are the loop (``safety_filter``, ``robot_driver_sim``) ask for ``SCHED_FIFO`` at start, as
+ros2_control's controller manager does (its ``thread_priority``, 50 by default).
+
+Linux only. Allowed to root, to a process with ``CAP_SYS_NICE``, or to a user whose
+``RLIMIT_RTPRIO`` (``ulimit -r``, ``/etc/security/limits.conf`` ``rtprio``) is at least the
+priority. The kernel's real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 %
+by default) still leaves the rest of the machine its share should such a process spin.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+MAX_PRIORITY = 98
+"""The highest priority a node may ask for (99 is the kernel's own watchdogs')."""
+
+
+def scheduling_of(pid: int = 0) -> str:
+    """Describe the scheduling policy and priority of ``pid`` (0: this process)."""
+    policy = os.sched_getscheduler(pid)
+    if policy in (os.SCHED_FIFO, os.SCHED_RR):
+        name = 'SCHED_FIFO' if policy == os.SCHED_FIFO else 'SCHED_RR'
+        return f'{name} {os.sched_getparam(pid).sched_priority}'
+    return 'SCHED_OTHER' if policy == os.SCHED_OTHER else f'policy {policy}'
+
+
+def use_realtime_priority(priority: int) -> str | None:
+    """Put every thread of this process on ``SCHED_FIFO`` at ``priority`` (1..98).
+
+    Threads made later inherit it from the thread that makes them. ``priority`` 0 changes
+    nothing. A process already at a higher real-time priority keeps it.
+
+    Returns:
+        None when done (or nothing to do); otherwise why it could not be done, one line.
+    """
+    if priority <= 0:
+        return None
+    if not hasattr(os, 'sched_setscheduler'):
+        return 'real-time scheduling needs Linux'
+    if (os.sched_getscheduler(0) == os.SCHED_FIFO
+            and os.sched_getparam(0).sched_priority >= priority):
+        return None
+    param = os.sched_param(min(priority, MAX_PRIORITY))
+    try:
+        threads = [int(tid) for tid in os.listdir('/proc/self/task')]
+    except OSError:
+        threads = [0]
+    try:
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            except ProcessLookupError:
+                pass  # the thread has ended meanwhile
+    except PermissionError as err:
+        limit = os.getrlimit(os.RLIMIT_RTPRIO)[0] if hasattr(os, 'RLIMIT_RTPRIO') else 0
+        return (f'SCHED_FIFO {priority} not permitted ({err.strerror}; RLIMIT_RTPRIO '
+                f'{limit}, no CAP_SYS_NICE)')
+    return None
+
+
+def realtime_or_warn(node: Any, priority: int) -> str:
+    """:func:`use_realtime_priority` for ``node``'s process; one WARN line if refused.
+
+    Returns:
+        The process's scheduling as it now is (:func:`scheduling_of`), for its logs.
+    """
+    refused = use_realtime_priority(priority)
+    if refused:
+        node.get_logger().warn(
+            f'realtime_priority {priority}: {refused}: running at the ordinary priority, '
+            "where other programs' load can starve the control cycle (run as root, with "
+            'CAP_SYS_NICE or an rtprio limit; realtime_priority:=0 runs so without this line)')
+    return scheduling_of() if hasattr(os, 'sched_getscheduler') else 'default'
