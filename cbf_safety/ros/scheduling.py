@@ -68,6 +68,27 @@ def use_realtime_priority(priority: int) -> str | None:
     return None
 
 
+def use_ordinary_scheduling() -> None:
+    """Put every thread of this process back on ``SCHED_OTHER`` (a process ending).
+
+    Only the control loop needs real time. Tearing down (DDS threads joined, the
+    interpreter finalised) under ``SCHED_FIFO``, where equal priorities do not share a CPU
+    by time slices and a spinning thread keeps ordinary ones off its CPU, left a node that
+    had taken SIGINT still running 10 s later, once in a full run of the ROS tests.
+    """
+    if not hasattr(os, 'sched_setscheduler') or os.sched_getscheduler(0) == os.SCHED_OTHER:
+        return
+    try:
+        threads = [int(tid) for tid in os.listdir('/proc/self/task')]
+    except OSError:
+        threads = [0]
+    for tid in threads:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
 def realtime_or_warn(node: Any, priority: int) -> str:
     """:func:`use_realtime_priority` for ``node``'s process; one WARN line if refused.
 

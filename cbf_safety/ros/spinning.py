@@ -20,6 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 from cbf_safety.core.errors import CbfSafetyError, ConfigError, one_line
 from cbf_safety.ros import node_parameters
 from cbf_safety.ros.interface import EXIT_BAD_INPUT
+from cbf_safety.ros.scheduling import use_ordinary_scheduling
 
 
 class CbfNode(Node):
@@ -300,6 +301,7 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
                 break
     if shutdown.requested or len(built) < len(nodes):
         # SIGINT/SIGTERM while starting (before rclpy could act on it), or a refused start.
+        use_ordinary_scheduling()
         _destroy(built)
         rclpy.try_shutdown()
         _ignore_stop_signals()
@@ -320,6 +322,7 @@ def spin_nodes(nodes: Sequence[tuple[type, str]], args: list[str] | None = None)
         if not shutdown.requested and context.ok():
             raise
     finally:
+        use_ordinary_scheduling()  # real time was for the loop, not for tearing down
         executor.shutdown()
         _destroy(built)
         rclpy.try_shutdown()

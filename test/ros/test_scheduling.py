@@ -67,7 +67,8 @@ def test_the_filter_and_the_robot_run_on_sched_fifo_on_every_thread(ros, layout)
         assert 'not permitted' not in log, log
         assert _policies(process.pid) == {(os.SCHED_FIFO, PRIORITY)}, node
     assert _scheduling_reports(received) == {f'SCHED_FIFO {PRIORITY}'}
-    assert set(processes.stop_all().values()) == {0}
+    codes = processes.stop_all()
+    assert set(codes.values()) == {0}, codes
 
 
 def test_a_refused_priority_is_one_warning_and_the_filter_runs_on_and_zero_asks_nothing(ros):
