@@ -4,9 +4,9 @@ A control cycle is only as safe as its timing: the safety filter's QP (eq. (18))
 ḣ ≥ −γh only in the cycles it runs. Under the ordinary scheduler a busy machine can take the
 CPU away from it. Measured here with the person bag through the ``pipeline`` process while
 nine other node processes kept starting: the filter's timer and the simulated robot's fell
-0.7-1.8 s behind, the arm could not evade the reaching hand, and its spheres went 56-119 mm
-into the hand in three of three runs; with the process on ``SCHED_FIFO`` 50 under the same
-load, commands at most 53 ms apart and the hand kept 34 mm clear. So the nodes whose timers
+0.7-1.9 s behind, the arm could not evade the reaching hand, and its spheres went 56-119 mm
+into the hand in three runs of four; with the process on ``SCHED_FIFO`` 50 under the same
+load, commands at most 57 ms apart and the hand kept 34 mm clear. So the nodes whose timers
 are the loop (``safety_filter``, ``robot_driver_sim``) ask for ``SCHED_FIFO`` at start, as
 ros2_control's controller manager does (its ``thread_priority``, 50 by default).
 
