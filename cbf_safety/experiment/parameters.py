@@ -299,7 +299,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       "[''] for the URDF's order", read_only=True),
 
         ParameterSpec('realtime_priority', REALTIME_PRIORITY,
-                      "SCHED_FIFO priority of this node's process (every thread), so that "
+                      "SCHED_FIFO priority of the thread that runs this node's callbacks, so that "
                       "other programs' load cannot starve its cycle; 0 for the ordinary "
                       'scheduler (a refused one runs so, with a warning)', 0, 98,
                       read_only=True),
@@ -311,7 +311,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
                       'joint positions before the first command [rad]', -10.0, 10.0,
                       read_only=True),
         ParameterSpec('realtime_priority', REALTIME_PRIORITY,
-                      "SCHED_FIFO priority of this node's process (every thread), so that "
+                      "SCHED_FIFO priority of the thread that runs this node's callbacks, so that "
                       "other programs' load cannot starve its cycle; 0 for the ordinary "
                       'scheduler (a refused one runs so, with a warning)', 0, 98,
                       read_only=True),

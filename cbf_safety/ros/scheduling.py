@@ -1,14 +1,15 @@
-"""Real-time scheduling of a node's process, so that other programs cannot starve its cycle.
+"""Real-time scheduling of the thread that runs a node, so that other programs cannot starve it.
 
 A control cycle is only as safe as its timing: the safety filter's QP (eq. (18)) keeps
 ḣ ≥ −γh only in the cycles it runs. Under the ordinary scheduler a busy machine can take the
 CPU away from it. Measured here with the person bag through the ``pipeline`` process while
 nine other node processes kept starting: the filter's timer and the simulated robot's fell
 0.7-1.9 s behind, the arm could not evade the reaching hand, and its spheres went 56-119 mm
-into the hand in three runs of four; with the process on ``SCHED_FIFO`` 50 under the same
-load, commands at most 57 ms apart and the hand kept 34 mm clear. So the nodes whose timers
-are the loop (``safety_filter``, ``robot_driver_sim``) ask for ``SCHED_FIFO`` at start, as
-ros2_control's controller manager does (its ``thread_priority``, 50 by default).
+into the hand in three runs of four; with the executor's thread on ``SCHED_FIFO`` 50 under
+the same load, commands at most 79 ms apart and the hand kept 33-36 mm clear (four runs).
+So the nodes whose timers are the loop (``safety_filter``, ``robot_driver_sim``) ask for
+``SCHED_FIFO`` at start, as ros2_control's controller manager does for its loop's thread
+(its ``thread_priority``, 50 by default).
 
 Linux only. Allowed to root, to a process with ``CAP_SYS_NICE``, or to a user whose
 ``RLIMIT_RTPRIO`` (``ulimit -r``, ``/etc/security/limits.conf`` ``rtprio``) is at least the
@@ -35,10 +36,15 @@ def scheduling_of(pid: int = 0) -> str:
 
 
 def use_realtime_priority(priority: int) -> str | None:
-    """Put every thread of this process on ``SCHED_FIFO`` at ``priority`` (1..98).
+    """Put the calling thread on ``SCHED_FIFO`` at ``priority`` (1..98).
 
-    Threads made later inherit it from the thread that makes them. ``priority`` 0 changes
-    nothing. A process already at a higher real-time priority keeps it.
+    Called while a node is built, i.e. from the thread that then runs the executor: its
+    callbacks (the control cycle) and the threads it makes later (the executor's timer
+    thread) run on real time; the middleware's receive threads, made before, stay on the
+    ordinary scheduler, as ros2_control raises only its control loop's thread. (With every
+    thread raised, a simulated robot on ``/clock`` lost most of its ticks under load: 2 of
+    8 runs.) ``priority`` 0 changes nothing; a thread already at a higher real-time priority
+    keeps it.
 
     Returns:
         None when done (or nothing to do); otherwise why it could not be done, one line.
@@ -50,17 +56,8 @@ def use_realtime_priority(priority: int) -> str | None:
     if (os.sched_getscheduler(0) == os.SCHED_FIFO
             and os.sched_getparam(0).sched_priority >= priority):
         return None
-    param = os.sched_param(min(priority, MAX_PRIORITY))
     try:
-        threads = [int(tid) for tid in os.listdir('/proc/self/task')]
-    except OSError:
-        threads = [0]
-    try:
-        for tid in threads:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-            except ProcessLookupError:
-                pass  # the thread has ended meanwhile
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(priority, MAX_PRIORITY)))
     except PermissionError as err:
         limit = os.getrlimit(os.RLIMIT_RTPRIO)[0] if hasattr(os, 'RLIMIT_RTPRIO') else 0
         return (f'SCHED_FIFO {priority} not permitted ({err.strerror}; RLIMIT_RTPRIO '
@@ -70,6 +67,8 @@ def use_realtime_priority(priority: int) -> str | None:
 
 def use_ordinary_scheduling() -> None:
     """Put every thread of this process back on ``SCHED_OTHER`` (a process ending).
+
+    Every thread: those the executor's thread made inherited its policy.
 
     Only the control loop needs real time. Tearing down (DDS threads joined, the
     interpreter finalised) under ``SCHED_FIFO``, where equal priorities do not share a CPU

@@ -1,10 +1,10 @@
 """The control loop's processes on SCHED_FIFO (``realtime_priority``), or a clear refusal.
 
-``safety_filter`` and ``robot_driver_sim`` put every thread of their process on SCHED_FIFO
-at start, so that another program's load cannot starve their timers (README, Real-time
-scheduling). Where that is not permitted the node runs on at the ordinary priority and says
-so once. Scheduling is read from ``/proc`` (every thread of the process) and from the
-filter's ``/diagnostics``.
+``safety_filter`` and ``robot_driver_sim`` put the thread that runs their callbacks (the
+process's main thread) on SCHED_FIFO at start, so that another program's load cannot
+starve their timers (README, Real-time scheduling); the middleware's threads stay on the
+ordinary scheduler. Where that is not permitted the node runs on at the ordinary priority
+and says so once. Scheduling is read from ``/proc`` and from the filter's ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -49,8 +49,8 @@ def _scheduling_reports(received: list) -> set[str]:
 
 
 @pytest.mark.parametrize('layout', ['separate', 'pipeline'])
-def test_the_filter_and_the_robot_run_on_sched_fifo_on_every_thread(ros, layout):
-    """Default ``realtime_priority`` 50: every thread SCHED_FIFO 50, logged and reported."""
+def test_the_filter_and_the_robot_run_their_callbacks_on_sched_fifo(ros, layout):
+    """Default ``realtime_priority`` 50: the main thread SCHED_FIFO 50, logged, reported."""
     if not _fifo_permitted():
         pytest.skip('SCHED_FIFO is not permitted here (no CAP_SYS_NICE, rtprio limit 0); '
                     'the refusal is tested below')
@@ -65,7 +65,9 @@ def test_the_filter_and_the_robot_run_on_sched_fifo_on_every_thread(ros, layout)
         log = processes.log(node)
         assert f'scheduling SCHED_FIFO {PRIORITY}' in log, log
         assert 'not permitted' not in log, log
-        assert _policies(process.pid) == {(os.SCHED_FIFO, PRIORITY)}, node
+        assert (os.sched_getscheduler(process.pid), os.sched_getparam(process.pid)
+                .sched_priority) == (os.SCHED_FIFO, PRIORITY), node
+        assert _policies(process.pid) <= {(os.SCHED_FIFO, PRIORITY), (os.SCHED_OTHER, 0)}
     assert _scheduling_reports(received) == {f'SCHED_FIFO {PRIORITY}'}
     codes = processes.stop_all()
     assert set(codes.values()) == {0}, codes
