@@ -145,6 +145,11 @@ _FILTER = ArmSafetyFilterConfig()
 _TASK = LineTaskConfig()
 _TRACKER = ObstacleTrackerConfig()
 _SSM = SeparationMonitorConfig(0.0, 0.0)  # the ISO defaults (the times come from the limits)
+_REALTIME = ParameterSpec(
+    'realtime_priority', REALTIME_PRIORITY,
+    "SCHED_FIFO priority of the thread that runs this node's callbacks, so that other "
+    "programs' load cannot starve its cycle; 0 for the ordinary scheduler (a refused one "
+    'runs so, with a warning)', 0, 98, read_only=True)
 
 PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     'obstacle_tracker': (
@@ -297,12 +302,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('controller_joints', [''],
                       "URDF joint names in the controller's order (its 'joints' parameter); "
                       "[''] for the URDF's order", read_only=True),
-
-        ParameterSpec('realtime_priority', REALTIME_PRIORITY,
-                      "SCHED_FIFO priority of the thread that runs this node's callbacks, so that "
-                      "other programs' load cannot starve its cycle; 0 for the ordinary "
-                      'scheduler (a refused one runs so, with a warning)', 0, 98,
-                      read_only=True),
+        _REALTIME,
     ),
     'robot_driver_sim': (
         ParameterSpec('rate', 125.0, 'joint_states publishing rate [Hz]', 1.0, 2000.0,
@@ -310,11 +310,7 @@ PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
         ParameterSpec('initial_positions', list(START_POSITIONS),
                       'joint positions before the first command [rad]', -10.0, 10.0,
                       read_only=True),
-        ParameterSpec('realtime_priority', REALTIME_PRIORITY,
-                      "SCHED_FIFO priority of the thread that runs this node's callbacks, so that "
-                      "other programs' load cannot starve its cycle; 0 for the ordinary "
-                      'scheduler (a refused one runs so, with a warning)', 0, 98,
-                      read_only=True),
+        _REALTIME,
     ),
     'bag_player': (
         ParameterSpec('bag', '', 'rosbag2 folder or .mcap file to play', read_only=True),
