@@ -523,6 +523,17 @@ def capsule_ends(what: str, capsules: Sequence[Capsule], robot: RobotModel
     return [index[c.start] for c in capsules], [index[c.end] for c in capsules]
 
 
+def capsule_end_indices(what: str, capsules: Sequence[Capsule], robot: RobotModel
+                        ) -> np.ndarray:
+    """Return :func:`capsule_ends` as one (L, 2) int array: start, end per capsule.
+
+    Raises:
+        ConfigError: a capsule names a control point the robot does not have.
+    """
+    start, end = capsule_ends(what, capsules, robot)
+    return np.array([start, end], dtype=np.intp).T.reshape(-1, 2)
+
+
 @dataclass(frozen=True)
 class _Bound:
     """What :meth:`CapsuleBarrier.bind` resolves: indices, radii and the filter's numbers."""

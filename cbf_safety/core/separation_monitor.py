@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cbf_safety.core.capsule_barrier import (Capsule, capsule_ends, checked_capsules,
+from cbf_safety.core.capsule_barrier import (Capsule, capsule_end_indices, checked_capsules,
                                              segment_point_distance, segment_segment_distance)
 from cbf_safety.core.validation import fields_nonnegative, fields_positive
 
@@ -244,10 +244,8 @@ class SeparationMonitor:
             ConfigError: a capsule names a control point the robot does not have.
         """
         links = checked_capsules('SSM', capsules, required=False)
-        start, end = capsule_ends('SSM', links, robot)
         return cls(config, [p.radius for p in robot.control_points],
-                   np.array([start, end], dtype=int).T.reshape(-1, 2),
-                   [c.radius_m for c in links])
+                   capsule_end_indices('SSM', links, robot), [c.radius_m for c in links])
 
     def scale(self, positions: ArrayLike, velocities: ArrayLike, person_points: ArrayLike,
               person_radii_m: ArrayLike, segments: ArrayLike | None = None,

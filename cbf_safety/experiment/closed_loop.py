@@ -23,7 +23,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from cbf_safety.core.arm_safety_filter import ArmSafetyFilter, ArmSafetyFilterConfig
-from cbf_safety.core.capsule_barrier import Capsule, CapsuleBarrier, segment_point_distance
+from cbf_safety.core.capsule_barrier import (Capsule, CapsuleBarrier, capsule_end_indices,
+                                             segment_point_distance)
 from cbf_safety.core.delay_predictor import DelayPredictor, pipeline_config
 from cbf_safety.core.errors import ConfigError
 from cbf_safety.core.inverse_kinematics import solve_pose
@@ -365,9 +366,7 @@ def run_closed_loop_samples(config: ExperimentConfig, samples: ObstacleSamples,
     point_radii = np.array([p.radius for p in robot.control_points])
     obstacle_radii = np.maximum(samples.point_radii_m, fcfg.obstacle_radius)
     # The capsules' end points (indices of control points) and radii, m.
-    index = {p.name: j for j, p in enumerate(robot.control_points)}
-    capsule_ends = np.array([[index[cap.start], index[cap.end]] for cap in config.capsules],
-                            dtype=int).reshape(-1, 2)
+    capsule_ends = capsule_end_indices('capsules', config.capsules, robot)
     capsule_radii = np.array([cap.radius_m for cap in config.capsules])
 
     # The messages and samples in the order they are received, as Python values (no numpy

@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 from rosbags.highlevel import AnyReader
 
+from cbf_safety.core.capsule_barrier import capsule_end_indices
 from cbf_safety.core.errors import BadInputError
 from cbf_safety.core.nominal_task import FLANGE_DOWN, LineTask
 from cbf_safety.core.obstacle_inputs import TRANSFORM
@@ -281,9 +282,7 @@ def summary_from_result_bag(folder: Path, config: ExperimentConfig,
     finite = np.concatenate(finite) if finite else np.zeros(0)
     barrier_min = float(finite.min()) if finite.size else np.inf
     robot = config.robot()
-    index = {p.name: j for j, p in enumerate(robot.control_points)}
-    capsule_ends = np.array([[index[c.start], index[c.end]] for c in config.capsules],
-                            dtype=int).reshape(-1, 2)
+    capsule_ends = capsule_end_indices('capsules', config.capsules, robot)
     # While the bag played: before, there is no obstacle position; after, none either.
     during = [(t, q) for t, q in joints if samples.first_s <= t <= samples.last_s]
     task = LineTask(config.task, FLANGE_DOWN)

@@ -27,7 +27,7 @@ MAX_PRIORITY = 98
 
 
 def scheduling_of(pid: int = 0) -> str:
-    """Describe the scheduling policy and priority of ``pid`` (0: this process)."""
+    """Describe the scheduling policy and priority of thread ``pid`` (0: the calling one)."""
     policy = os.sched_getscheduler(pid)
     if policy in (os.SCHED_FIFO, os.SCHED_RR):
         name = 'SCHED_FIFO' if policy == os.SCHED_FIFO else 'SCHED_RR'
@@ -68,12 +68,12 @@ def use_realtime_priority(priority: int) -> str | None:
 def use_ordinary_scheduling() -> None:
     """Put every thread of this process back on ``SCHED_OTHER`` (a process ending).
 
-    Every thread: those the executor's thread made inherited its policy.
-
     Only the control loop needs real time. Tearing down (DDS threads joined, the
     interpreter finalised) under ``SCHED_FIFO``, where equal priorities do not share a CPU
     by time slices and a spinning thread keeps ordinary ones off its CPU, left a node that
-    had taken SIGINT still running 10 s later, once in a full run of the ROS tests.
+    had taken SIGINT still running 10 s later, once in a full run of the ROS tests (then
+    with every thread raised). Every thread, since those the executor's thread made
+    inherited its policy.
     """
     if not hasattr(os, 'sched_setscheduler') or os.sched_getscheduler(0) == os.SCHED_OTHER:
         return
@@ -89,10 +89,10 @@ def use_ordinary_scheduling() -> None:
 
 
 def realtime_or_warn(node: Any, priority: int) -> str:
-    """:func:`use_realtime_priority` for ``node``'s process; one WARN line if refused.
+    """:func:`use_realtime_priority` for the thread building ``node``; one WARN if refused.
 
     Returns:
-        The process's scheduling as it now is (:func:`scheduling_of`), for its logs.
+        That thread's scheduling as it now is (:func:`scheduling_of`), for the node's logs.
     """
     refused = use_realtime_priority(priority)
     if refused:

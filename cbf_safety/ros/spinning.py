@@ -36,6 +36,11 @@ class CbfNode(Node):
     gain).
     """
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """Create the node (``Node.__init__``); :meth:`log_throttled` starts with no site."""
+        super().__init__(*args, **kwargs)
+        self._log_due: dict[tuple[Any, int], float] = {}  # call site -> next time it may log
+
     def log_throttled(self, period_s: float, level: str, message: str) -> None:
         """Log at ``level`` at most once per ``period_s`` s from the calling line.
 
@@ -51,10 +56,9 @@ class CbfNode(Node):
         caller = sys._getframe(1)
         site = (caller.f_code, caller.f_lineno)
         now = time.monotonic()
-        due = self.__dict__.setdefault('_log_due', {})
-        if now < due.get(site, -math.inf):
+        if now < self._log_due.get(site, -math.inf):
             return
-        due[site] = now + period_s
+        self._log_due[site] = now + period_s
         # One line per severity: rclpy refuses a line that logs at another one than before.
         if level == 'error':
             self.get_logger().error(message)
